@@ -176,6 +176,14 @@ CASE_SPEC: Spec = {
 FULL_SPEC: Spec = {**ROBOT_SPEC, **CASE_SPEC}
 
 
+# libyaml's parser where PyYAML was built with it: the same documents, ~10x faster to load.
+_YAML_LOADER: type = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def _safe_load(text: str) -> Any:
+    return yaml.load(text, Loader=_YAML_LOADER)
+
+
 def _load_yaml(path: Path) -> dict[str, Any]:
     try:
         text = path.read_text()
@@ -184,7 +192,7 @@ def _load_yaml(path: Path) -> dict[str, Any]:
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
     try:
-        data = yaml.safe_load(text)
+        data = _safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
@@ -284,7 +292,7 @@ def parse_override(text: str) -> tuple[str, Any]:
         hint = f" (did you mean {', '.join(close)}?)" if close else ""
         raise ConfigError(f"--set {text}: unknown key {key}{hint}")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = _safe_load(raw) if raw.strip() else ""
     except yaml.YAMLError:
         value = raw
     return key, value

@@ -24,6 +24,8 @@ Reproducible case by case: run ``k`` of seed ``s`` draws everything from ``Rando
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import gc
 import json
 import math
@@ -54,12 +56,17 @@ from ..bridge.plant import Plant
 from ..bridge.plant_loop import serve
 from ..rt.stats import _BINS, _hist_percentile
 from .cli import with_faults
+from .memory import assess
 from .spec import KINDS, MALFORMED_TYPES, configured_nodes, dump, parse
 
 CONFIG = config.CONFIG_DIR
 ROBOTS = ("robot.yaml", "robot.yaml", "robot.yaml", "robot-cia402.yaml", "robot-mixed.yaml")
 FEEDBACK_TIMEOUT = 0.25  # the plant thread shares this process (and a loaded machine)
 DISARM_WAIT_S = 1.0
+# Memory verdict tolerances per quarter of the runs (hil.faults.memory): above the run-to-run
+# scatter of each measure on this machine, below what a leak of a few hundred bytes a run adds.
+RSS_TOLERANCE_KB = 512.0
+TRACED_TOLERANCE_KB = 32.0
 
 
 # -- random cases ------------------------------------------------------------------------------
@@ -338,27 +345,14 @@ def rss_kb() -> int:
     return 0
 
 
-def _half_growth(ys: Sequence[float]) -> float | None:
-    """Last value minus the value half-way through the runs."""
-    return float(ys[-1] - ys[len(ys) // 2]) if len(ys) >= 4 else None
+def release_free_heap() -> None:
+    """Hand the allocator's free pages back to the system, so RSS counts what is held.
 
-
-def _largest_step(ys: Sequence[float]) -> dict[str, float] | None:
-    """The largest growth from one run to the next, and after which run."""
-    if len(ys) < 2:
-        return None
-    steps = np.diff(np.asarray(ys, dtype=float))
-    i = int(np.argmax(steps))
-    return {"kb": float(steps[i]), "after_run": i + 1}
-
-
-def slope(xs: Sequence[float], ys: Sequence[float]) -> float | None:
-    if len(xs) < 3:
-        return None
-    x, y = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
-    if np.ptp(x) == 0:
-        return None
-    return float(np.polyfit(x, y, 1)[0])
+    glibc keeps freed memory in its arenas (one per thread that allocated); without this an
+    RSS sample measures how fragmented the heap is as much as what the process holds.
+    """
+    with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to hand back
+        ctypes.CDLL(None).malloc_trim(0)
 
 
 def soak(cycles: int, seed: int = 1, *, trace: bool = True, only: int | None = None,
@@ -430,6 +424,7 @@ def soak(cycles: int, seed: int = 1, *, trace: bool = True, only: int | None = N
                                           "schedule": case.schedule}, "soak", [0, 1, 2]))})
             del r
             gc.collect()
+            release_free_heap()
             if runs > samples.shape[1]:
                 samples = np.concatenate((samples, np.zeros_like(samples)), axis=1)
             samples[:, runs - 1] = (
@@ -448,11 +443,9 @@ def soak(cycles: int, seed: int = 1, *, trace: bool = True, only: int | None = N
     wall = time.monotonic() - started
     mem_cycles, mem_rss, mem_traced = (samples[i, :runs].tolist() for i in range(3))
     p99s = [v for v in samples[3, :runs].tolist() if math.isfinite(v)]
-    warm = max(1, len(mem_cycles) // 10)
-    xs, rss, traced = mem_cycles[warm:], mem_rss[warm:], mem_traced[warm:]
-    rss_slope = slope(xs, rss)  # kB per cycle
-    traced_slope = slope(xs, traced)
-    per_hour = 3600.0 / 0.005  # cycles in an hour of the 5 ms loop
+    rss_growth = assess(mem_rss, RSS_TOLERANCE_KB)
+    traced_growth = assess(mem_traced, TRACED_TOLERANCE_KB) if trace else None
+    cycles_per_run = total_cycles / runs if runs else 0.0
     total = int(hist.sum())
     lo = 0
     hi = round(lat_max * 1e9)
@@ -478,19 +471,11 @@ def soak(cycles: int, seed: int = 1, *, trace: bool = True, only: int | None = N
             "rss_kb_first": mem_rss[0] if mem_rss else None,
             "rss_kb_last": mem_rss[-1] if mem_rss else None,
             "rss_kb_max": max(mem_rss) if mem_rss else None,
-            "rss_slope_kb_per_1000_runs": None if rss_slope is None or not runs
-            else rss_slope * total_cycles / runs * 1000,
-            "rss_slope_kb_per_hour": None if rss_slope is None else rss_slope * per_hour,
+            "rss": rss_growth.as_dict(),
+            "traced": traced_growth.as_dict() if traced_growth is not None else None,
             "traced_kb_first": mem_traced[0] if trace and mem_traced else None,
             "traced_kb_last": mem_traced[-1] if trace and mem_traced else None,
-            "traced_slope_kb_per_hour": None if traced_slope is None or not trace
-            else traced_slope * per_hour,
-            "warmup_runs_excluded": warm,
-            # A least-squares slope takes a one-off step (an interpreter table that doubles, a
-            # malloc arena) for a trend; these tell them apart from a steady leak.
-            "rss_kb_second_half_growth": _half_growth(mem_rss),
-            "traced_kb_second_half_growth": _half_growth(mem_traced) if trace else None,
-            "traced_largest_step_kb": _largest_step(mem_traced) if trace else None,
+            "cycles_per_run": cycles_per_run,
             "tracemalloc": trace,
             # [cycles, RSS kB, traced kB] after some of the runs (at most 200 points).
             "samples": [
@@ -510,8 +495,11 @@ def soak(cycles: int, seed: int = 1, *, trace: bool = True, only: int | None = N
         "failures": failures,
         "failed_runs": failed,
     }
+    report["memory_growing"] = rss_growth.growing is True or (
+        traced_growth is not None and traced_growth.growing is True)
     report["ok"] = (
         not failed and nonfinite == 0 and beyond == 0 and runs > 0
+        and not report["memory_growing"]
         and (only is not None or total_cycles >= cycles)
     )
     if trace:
@@ -519,14 +507,27 @@ def soak(cycles: int, seed: int = 1, *, trace: bool = True, only: int | None = N
     return report
 
 
+def growth_line(name: str, g: dict[str, Any]) -> str:
+    """One line on a memory verdict (see :mod:`hil.faults.memory`), kB throughout."""
+    if g["growing"] is None:
+        return f"{name}: too few runs ({g['measured_runs']}) to judge growth"
+    medians = ", ".join(f"{v:.0f}" for v in g["quarter_medians"])
+    rises = ", ".join(f"{v:+.1f}" for v in g["rises"])
+    verdict = "GROWING" if g["growing"] else "not growing"
+    return (
+        f"{name} {verdict}: quarter medians {medians} kB over runs {g['warmup_runs']}-"
+        f"{g['warmup_runs'] + g['measured_runs'] - 1} (rises {rises}; tolerance "
+        f"{g['tolerance']:g}); a leak of {g['smallest_visible_leak_per_run'] * 1024:.0f} B/run "
+        f"or more would show; largest one-run step {g['largest_step']:+.1f} after run "
+        f"{g['largest_step_after_run']}"
+    )
+
+
 def human(report: dict[str, Any]) -> str:
     m, lp, f = report["memory"], report["loop"], report["faults"]
 
     def us(v: float | None) -> str:
         return "-" if v is None else f"{v * 1e6:.0f} us"
-
-    def kb(v: float | None) -> str:
-        return "-" if v is None else f"{v:+.1f} kB"
 
     lines = [
         f"soak (seed {report['seed']}): {report['runs']} runs, {report['cycles']} cycles in "
@@ -539,11 +540,9 @@ def human(report: dict[str, Any]) -> str:
         f"{report['commands']['nonfinite']}, beyond the limit {report['commands']['beyond_limit']}",
         f"rejected frames: {report['rejected_frames']}",
         f"reactions: {report['reactions']}",
-        f"memory: RSS {m['rss_kb_first']} -> {m['rss_kb_last']} kB (max {m['rss_kb_max']}), "
-        f"slope {kb(m['rss_slope_kb_per_hour'])}/h of loop; traced {m['traced_kb_first']} -> "
-        f"{m['traced_kb_last']} kB, slope {kb(m['traced_slope_kb_per_hour'])}/h; second half of "
-        f"the runs: RSS {kb(m['rss_kb_second_half_growth'])}, traced "
-        f"{kb(m['traced_kb_second_half_growth'])}",
+        f"memory: RSS {m['rss_kb_first']:.0f} -> {m['rss_kb_last']:.0f} kB (max "
+        f"{m['rss_kb_max']:.0f}); " + growth_line("RSS", m["rss"]),
+        *([growth_line("traced", m["traced"])] if m["traced"] else []),
         f"loop: lateness p50 {us(lp['lateness_p50_s'])}, p99 {us(lp['lateness_p99_s'])}, "
         f"p99.9 {us(lp['lateness_p999_s'])}, max {us(lp['lateness_max_s'])}; misses "
         f"{lp['misses']}",
