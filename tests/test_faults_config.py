@@ -44,11 +44,6 @@ ENTRIES = [
     ("loss", "faults.schedule[0]: must be a mapping with kind, start"),
     (without(LOSS, "kind"), "faults.schedule[0].kind: missing key (one of frame_loss, delay"),
     (entry(kind="gremlins"), "faults.schedule[0].kind: must be one of frame_loss"),
-    (
-        entry(kind="model_mismatch"),
-        "faults.schedule[0].kind: model_mismatch: the model mismatch is no fault kind: the "
-        "plant's truth is plant.*",
-    ),
     (entry(node=1), "faults.schedule[0].node: unknown key for a frame_loss fault (known: kind"),
     (without(LOSS, "start"), "faults.schedule[0].start: missing key"),
     (entry(start=-1), "faults.schedule[0].start: must be >= 0, got -1"),
@@ -120,6 +115,18 @@ ENTRIES = [
         "faults.schedule[0].time_constant: must be between 0.0 and 10.0",
     ),
     ({"kind": "malformed", "start": 0, "rate": -5}, "faults.schedule[0].rate: must be between"),
+    (
+        {"kind": "model_mismatch", "start": 0},
+        "faults.schedule[0]: a model_mismatch fault needs mass_scale, inertia_scale or cm_offset",
+    ),
+    (
+        {"kind": "model_mismatch", "start": 0, "mass_scale": 0},
+        "faults.schedule[0].mass_scale: must be between 0.05 and 20.0, got 0.0",
+    ),
+    (
+        {"kind": "model_mismatch", "start": 0, "cm_offset": "far"},
+        "faults.schedule[0].cm_offset: must be a number, got str 'far'",
+    ),
     (
         {"kind": "malformed", "start": 0, "types": ["dlc", "junk"]},
         "faults.schedule[0].types: 'junk' is not one of dlc, nonfinite",

@@ -30,6 +30,7 @@ from hil.cli import main
 from hil.faults.cli import with_faults
 from hil.faults.inject import FaultInjector
 from hil.faults.spec import configured_nodes, parse
+from hil.simulate import simulate
 
 SHORT = ["plan.duration=2", "plan.end.x=0.3", "control.settle_time=0.3"]
 SET_SHORT = [arg for s in SHORT for arg in ("--set", s)]
@@ -341,6 +342,37 @@ def test_torque_saturation_and_motor_lag_degrade_tracking_only() -> None:
     assert r.injector is not None
     assert r.injector.counts["torque_saturation.clipped_steps"] > 100
     assert r.summary["measures"]["run"]["norm"]["rmse"] < 0.05
+
+
+MISMATCH = {"mass_scale": 2.0, "inertia_scale": 2.0, "cm_offset": 0.1}
+# The same truth as plant.* keys, for the offline simulator (robot.yaml: 20 kg, 0.3 kg m^2).
+MISMATCH_SET = ["plant.mass=40", "plant.inertia=0.6", "plant.cm_offset=0.1"]
+
+
+@pytest.mark.slow
+def test_model_mismatch_for_the_whole_run_tracks_as_the_offline_simulator() -> None:
+    r = run_faulty([{"kind": "model_mismatch", "start": 0.0, **MISMATCH}])
+    assert_completed(r)
+    sim = simulate(config.load("rest", overrides=[*SHORT, *MISMATCH_SET]))
+    for span in ("plan", "run"):
+        assert r.summary["measures"][span]["norm"]["rmse"] == pytest.approx(
+            sim.measures[span]["norm"]["rmse"], abs=3e-3)
+    # ... which is far from the nominal robot's tracking: the fault did act.
+    nominal = simulate(config.load("rest", overrides=SHORT)).measures["run"]["norm"]["rmse"]
+    assert sim.measures["run"]["norm"]["rmse"] > 10 * nominal
+
+
+@pytest.mark.slow
+def test_a_payload_picked_up_and_put_down_mid_run() -> None:
+    r = run_faulty([{"kind": "model_mismatch", "start": 0.5, "duration": 1.0, **MISMATCH}])
+    assert_completed(r)
+    assert r.injector is not None and r.injector.injected == 1
+    assert r.plant.truth.params == Plant.from_config(config.load("rest")).truth.params
+    assert any("model_mismatch ends" in t for t in r.plant_events)
+    rmse = r.summary["measures"]["run"]["norm"]["rmse"]
+    whole = simulate(config.load("rest", overrides=[*SHORT, *MISMATCH_SET])).measures
+    nominal = simulate(config.load("rest", overrides=SHORT)).measures
+    assert 5 * nominal["run"]["norm"]["rmse"] < rmse < whole["run"]["norm"]["rmse"]
 
 
 # -- the command line --------------------------------------------------------------------------

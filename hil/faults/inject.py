@@ -11,7 +11,9 @@ Three layers, one :class:`FaultInjector` driving them from a :class:`~hil.faults
   listen), ``reboot`` (down, deaf and mute, for ``duration``, then power-on state: idle, no
   errors), ``driver_error`` (ODrive ``inject_error``, CiA 402 ``inject_fault``).
 * *physics*: encoder noise and quantisation (what the emulated encoders report, not the truth),
-  torque saturation and motor lag (between the drivers' torque and the dynamics).
+  torque saturation and motor lag (between the drivers' torque and the dynamics), and model
+  mismatch (the truth's mass, inertia and CM offset changed for the window: a payload picked
+  up and put down, the sensitivity studies of the paper in a run).
 
 Everything runs in the plant's thread: the bus wrapper calls :meth:`FaultInjector.update` on
 every ``send`` and ``recv`` the plant loop makes (``serve`` receives at least every 2 ms), so
@@ -28,6 +30,7 @@ they left the emulated driver (``stamp: origin``) or the time they were finally 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import heapq
 import itertools
 import math
@@ -111,6 +114,8 @@ class FaultInjector:
         self._drivers = [(ew.wheel.node_id, ew.wheel.driver) for ew in plant.wheels]
         self._node_cache: dict[int, int | None] = {}
         kinds = {f.kind for f in self.faults}
+        # The truth's own parameters, restored when no model_mismatch is active.
+        self._base_params = plant.truth.params if "model_mismatch" in kinds else None
         if kinds & {"torque_saturation", "motor_lag"}:
             plant.truth = FaultyTruth(plant.truth, self.torques)
         if "encoder_noise" in kinds:
@@ -163,6 +168,8 @@ class FaultInjector:
                 self._finish(i, f, now)
             else:
                 self._during(i, f, now, dt)
+        if changed and self._base_params is not None:
+            self._mismatch()
         if changed:
             self.frame_active = [
                 i for i, f in enumerate(self.faults)
@@ -417,6 +424,23 @@ class FaultInjector:
                     else:
                         lag[w] = out[w]  # follows the input, so the lag starts without a jump
         return out[0], out[1]
+
+    def _mismatch(self) -> None:
+        """The truth's parameters under the active model_mismatch faults, in schedule order
+        (scales multiply; a later cm_offset wins). Speeds and pose carry on: the mass changes
+        with the payload moving along."""
+        base = self._base_params
+        assert base is not None
+        mass, inertia, cm = base.mass, base.inertia, base.cm_offset
+        for i, f in enumerate(self.faults):
+            if f.kind == "model_mismatch" and self.state[i] == ACTIVE:
+                mass *= f.params["mass_scale"]
+                inertia *= f.params["inertia_scale"]
+                if f.params["cm_offset"] is not None:
+                    cm = f.params["cm_offset"]
+        self.plant.truth.params = dataclasses.replace(
+            base, mass=mass, inertia=inertia, cm_offset=cm
+        )
 
     def _encoder_hook(self, w: int, device: Any) -> Callable[[float, float, float], None]:
         original = device.set_motor_state

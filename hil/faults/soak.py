@@ -113,6 +113,11 @@ def random_faults(rng: random.Random, nodes: Sequence[int], span: float) -> list
             f["limit"] = round(rng.uniform(0.2, 3.0), 3)
         elif kind == "motor_lag":
             f["time_constant"] = round(rng.uniform(0.001, 0.05), 4)
+        elif kind == "model_mismatch":  # the ranges of the paper's sensitivity studies
+            scale = round(rng.uniform(0.5, 2.0), 3)
+            f.update(mass_scale=scale, inertia_scale=scale)
+            if rng.random() < 0.5:
+                f["cm_offset"] = round(rng.uniform(-0.05, 0.15), 3)
         elif kind == "malformed":
             f["rate"] = round(rng.uniform(10.0, 500.0), 1)
             f["types"] = rng.sample(list(MALFORMED_TYPES), rng.randint(1, len(MALFORMED_TYPES)))

@@ -132,6 +132,15 @@ KINDS: dict[str, dict[str, Param]] = {
         "nodes": _NODES,
         "time_constant": Param("float", between(0.0, 10.0), _REQUIRED, "first-order lag [s]"),
     },
+    "model_mismatch": {
+        "mass_scale": Param("float", between(0.05, 20.0), 1.0, "the plant's mass times this"),
+        "inertia_scale": Param(
+            "float", between(0.05, 20.0), 1.0, "its yaw inertia about the CM times this"
+        ),
+        "cm_offset": Param(
+            "float", between(-1.0, 1.0), None, "its CM offset ahead of the axle [m] (unchanged)"
+        ),
+    },
     "malformed": {
         "rate": Param("float", between(0.0, 100_000.0), 100.0, "bad frames per second"),
         "types": Param("types", None, MALFORMED_TYPES, ", ".join(MALFORMED_TYPES)),
@@ -142,12 +151,7 @@ INSTANT_KINDS = ("reboot", "driver_error")
 COMMON = ("kind", "start", "duration")
 FRAME_KINDS = ("frame_loss", "delay", "duplicate", "reorder")
 DEVICE_KINDS = ("silent", "driver_error", "reboot")
-PHYSICS_KINDS = ("encoder_noise", "torque_saturation", "motor_lag")
-
-_NOT_KINDS = {
-    "model_mismatch": "the model mismatch is no fault kind: the plant's truth is plant.* "
-    "(e.g. --set plant.mass=24), the controller's model robot.*",
-}
+PHYSICS_KINDS = ("encoder_noise", "torque_saturation", "motor_lag", "model_mismatch")
 
 
 @dataclass(frozen=True)
@@ -279,8 +283,6 @@ def _entry(entry: Any, i: int, source: str, nodes: Sequence[int]) -> Fault:
     if "kind" not in entry:
         raise ConfigError(f"{at}.kind: missing key (one of {', '.join(KINDS)})")
     kind = entry["kind"]
-    if kind in _NOT_KINDS:
-        raise ConfigError(f"{at}.kind: {kind}: {_NOT_KINDS[kind]}")
     if kind not in KINDS:
         raise ConfigError(f"{at}.kind: must be one of {', '.join(KINDS)}, got {kind!r}")
     spec = KINDS[kind]
@@ -309,6 +311,11 @@ def _entry(entry: Any, i: int, source: str, nodes: Sequence[int]) -> Fault:
         raise ConfigError(
             f"{at}: an encoder_noise fault needs angle_sigma, speed_sigma or counts_per_rev"
         )
+    if kind == "model_mismatch" and params["mass_scale"] == 1.0 and (
+        params["inertia_scale"] == 1.0 and params["cm_offset"] is None
+    ):
+        raise ConfigError(f"{at}: a model_mismatch fault needs mass_scale, inertia_scale or "
+                          "cm_offset")
     return Fault(i, kind, start, duration, params)
 
 
