@@ -13,7 +13,8 @@ drive on the main thread, as ``hil demo`` does in process. Checks:
 * no NaN ever sent: every frame the drive sends is decoded (:class:`CheckingBus`); a command
   that is not finite or beyond the host's clamp is a failure;
 * no memory growth: RSS (``/proc/self/status`` VmRSS) and the tracemalloc total after every
-  run, after a collection; their least-squares slopes over the runs after a warm-up tenth;
+  run, after a collection and ``malloc_trim``; judged by :func:`hil.faults.memory.assess`
+  (quarter medians: a leak rises in every quarter, a one-off step in one);
 * loop statistics: lateness percentiles over every cycle of every run (summed histograms),
   misses.
 
