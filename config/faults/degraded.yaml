@@ -9,3 +9,4 @@ faults:
     - {kind: duplicate, start: 4.0, duration: 1.0, rate: 0.3}
     - {kind: encoder_noise, start: 0.0, angle_sigma: 0.001, counts_per_rev: 8192}
     - {kind: malformed, start: 0.0, rate: 50}
+    - {kind: model_mismatch, start: 2.0, duration: 3.0, mass_scale: 1.5, inertia_scale: 1.5}
