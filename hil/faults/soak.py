@@ -25,7 +25,6 @@ Reproducible case by case: run ``k`` of seed ``s`` draws everything from ``Rando
 from __future__ import annotations
 
 import argparse
-import contextlib
 import ctypes
 import gc
 import json
@@ -351,14 +350,24 @@ def rss_kb() -> int:
     return 0
 
 
+def _find_malloc_trim() -> Any:
+    try:
+        return ctypes.CDLL(None).malloc_trim  # one handle: each dlopen holds a little memory
+    except (OSError, AttributeError):  # not glibc: nothing to hand back
+        return None
+
+
+_malloc_trim = _find_malloc_trim()
+
+
 def release_free_heap() -> None:
     """Hand the allocator's free pages back to the system, so RSS counts what is held.
 
     glibc keeps freed memory in its arenas (one per thread that allocated); without this an
     RSS sample measures how fragmented the heap is as much as what the process holds.
     """
-    with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to hand back
-        ctypes.CDLL(None).malloc_trim(0)
+    if _malloc_trim is not None:
+        _malloc_trim(0)
 
 
 def soak(cycles: int, seed: int = 1, *, trace: bool = True, only: int | None = None,
