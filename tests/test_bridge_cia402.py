@@ -477,12 +477,12 @@ def test_vcan_cia402_plant_and_drive_processes_complete_a_case(rig) -> None:
     rest = plan.sample(plan.t_end)
     truth = p["truth"]
     assert math.hypot(truth["x"] - rest.x[0], truth["y"] - rest.y[0]) < 0.02
-    # The estimate is the drive's last; the disarmed robot then rolls on (no torque, no
-    # friction) at what speed the rest hold left it until the plant stops, a second or more
-    # later in the VM. There the loop misses about one cycle in ten and the hold leaves a few
-    # mm/s (on the host: tests above, well under 1 mm/s and 1 mm).
-    assert math.hypot(truth["x"] - d["final"]["x"], truth["y"] - d["final"]["y"]) < 0.01, (
-        truth, d["final"])
+    # The estimate is the drive's last, against the truth when the drivers went idle: the
+    # disarmed robot then rolls on (no torque, no friction) at what speed the rest hold left it
+    # (in the VM, where the loop misses cycles, up to a few cm/s) until the plant stops.
+    let_go = p["truth_at_release"]
+    assert math.hypot(let_go["x"] - d["final"]["x"], let_go["y"] - d["final"]["y"]) < 0.01, (
+        let_go, d["final"])
     # Every frame the drive sent (NMT, SDO, RPDO, SYNC) reached the plant through its kernel
     # filters; no SYNC timeout; disarmed to pre-operational at the end.
     assert p["watchdog_trips"] == 0 and p["frames_in"] == d["frames"]["sent"]

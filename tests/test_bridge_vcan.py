@@ -154,7 +154,10 @@ def test_plant_and_drive_processes_complete_case_ii(rig) -> None:
     plan = build_plan(config.load("case2"))
     rest = plan.sample(plan.t_end)  # (1.5, 0.5) and the stop's run-out straight ahead
     assert math.hypot(truth["x"] - rest.x[0], truth["y"] - rest.y[0]) < 0.02
-    assert abs(truth["x"] - d["final"]["x"]) < 1e-3 and abs(truth["y"] - d["final"]["y"]) < 1e-3
+    # The drive's last estimate against the truth when the drivers went idle (the disarmed
+    # robot may roll on until the plant stops).
+    let_go = p["truth_at_release"]
+    assert abs(let_go["x"] - d["final"]["x"]) < 1e-3 and abs(let_go["y"] - d["final"]["y"]) < 1e-3
     assert p["watchdog_trips"] == 0 and p["frames_in"] == d["frames"]["sent"]
     assert d["frames"]["received"] > 2 * d["samples"] and d["frames"]["ignored"] == 0
     assert d["loop"]["cycles"] == d["samples"] + d["arm_cycles"]

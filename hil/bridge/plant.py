@@ -68,6 +68,9 @@ class Plant:
     steps: int = 0
     dropped_s: float = 0.0
     events: list[PlantEvent] = field(default_factory=list)
+    # The truth when the last armed driver went idle: where the bridge let go of the robot
+    # (which, disarmed and without friction, may roll on until the plant stops).
+    released: tuple[float, tuple[float, ...]] | None = None
     _t: float | None = None  # physics clock, on the caller's time base
     _held_speeds: tuple[float, float] = (0.0, 0.0)
 
@@ -172,6 +175,8 @@ class Plant:
             return
         ew.armed = armed
         label = ew.wheel.label
+        if not armed and not any(w.armed for w in self.wheels):
+            self.released = (now, tuple(self.truth.state))
         if armed:
             self.events.append(PlantEvent(now, f"{label}: closed loop"))
         elif watchdog_expired(ew.device):
@@ -192,6 +197,8 @@ class Plant:
         x, y, phi, v, w = self.truth.state
         return {
             "truth": {"x": x, "y": y, "phi": phi, "v": v, "w": w},
+            "truth_at_release": None if self.released is None else dict(
+                zip(("x", "y", "phi", "v", "w"), self.released[1]), time_s=self.released[0]),
             "held": self.held,
             "physics_time_s": self.truth.time,
             "physics_steps": self.steps,
