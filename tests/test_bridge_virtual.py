@@ -101,9 +101,6 @@ def test_drive_and_plant_complete_the_case(start_plant, case: str) -> None:
     assert abs(truth["v"]) < 5e-3 and abs(truth["w"]) < 5e-3  # 0.5 s into the rest hold
     # The odometry agrees with the truth (same wheels, no slip): micrometres.
     assert np.hypot(s["final"]["x"] - truth["x"], s["final"]["y"] - truth["y"]) < 1e-4
-    let_go = plant.plant.summary()["truth_at_release"]
-    assert let_go is not None
-    assert np.hypot(s["final"]["x"] - let_go["x"], s["final"]["y"] - let_go["y"]) < 1e-4
 
     sim = simulate(config.load(case, overrides=SHORT))
     k = drive.record.indices()
@@ -123,6 +120,9 @@ def test_drive_and_plant_complete_the_case(start_plant, case: str) -> None:
     time.sleep(0.25)
     ps = plant.plant.summary()
     assert ps["watchdog_trips"] == 0
+    let_go = ps["truth_at_release"]  # the truth when the last driver went idle
+    assert let_go is not None
+    assert np.hypot(s["final"]["x"] - let_go["x"], s["final"]["y"] - let_go["y"]) < 1e-4
     assert [d["state"] for d in ps["drivers"]] == ["idle", "idle"]
     assert s["loop"]["cycles"] == s["samples"] + s["arm_cycles"]
 
