@@ -223,24 +223,38 @@ def _stack(cfgs: Sequence[Mapping[str, Any]], dotted: str) -> FloatArray:
 
 def _check_same_structure(cfgs: Sequence[Mapping[str, Any]]) -> None:
     """Refuse variants that differ in anything but the batchable keys."""
-    from .config import get_dotted, leaf_keys
+    from .config import leaf_keys
 
     base = cfgs[0]
     fixed = [k for k in leaf_keys() if k not in BATCHABLE]
     # Whole sections without batchable keys compare as dicts (fast); the rest key by key.
     plain = {k.split(".")[0] for k in fixed} - {k.split(".")[0] for k in BATCHABLE}
     mixed = [k for k in fixed if k.split(".")[0] not in plain]
+    paths = [k.split(".") for k in mixed]
+
+    def values(c: Mapping[str, Any]) -> list[Any]:
+        out = []
+        for path in paths:
+            node: Any = c
+            for part in path:
+                node = node[part]
+            out.append(node)
+        return out
+
+    def refuse(i: int, keys: Sequence[str]) -> None:
+        from .config import get_dotted
+
+        key = next(k for k in keys if get_dotted(cfgs[i], k) != get_dotted(base, k))
+        raise ValueError(f"variant {i}: {key} differs from variant 0; a batch may vary "
+                         f"only {', '.join(sorted(BATCHABLE))}")
+
+    sections = sorted(plain)
+    ref = [base[section] for section in sections], values(base)
     for i, c in enumerate(cfgs[1:], start=1):
-        for section in plain:
-            if c[section] != base[section]:
-                key = next(k for k in fixed if k.split(".")[0] == section
-                           and get_dotted(c, k) != get_dotted(base, k))
-                raise ValueError(f"variant {i}: {key} differs from variant 0; a batch may vary "
-                                 f"only {', '.join(sorted(BATCHABLE))}")
-        for key in mixed:
-            if get_dotted(c, key) != get_dotted(base, key):
-                raise ValueError(f"variant {i}: {key} differs from variant 0; a batch may vary "
-                                 f"only {', '.join(sorted(BATCHABLE))}")
+        if [c[section] for section in sections] != ref[0]:
+            refuse(i, fixed)
+        if values(c) != ref[1]:
+            refuse(i, mixed)
 
 
 def batch_setup(cfgs: Sequence[Mapping[str, Any]]) -> Setup:
