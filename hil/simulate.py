@@ -210,15 +210,16 @@ BATCHABLE = frozenset(
 )
 
 
+def _at(cfg: Mapping[str, Any], path: Sequence[str]) -> Any:
+    node: Any = cfg
+    for part in path:
+        node = node[part]
+    return node
+
+
 def _stack(cfgs: Sequence[Mapping[str, Any]], dotted: str) -> FloatArray:
     path = dotted.split(".")
-    values = []
-    for c in cfgs:
-        node: Any = c
-        for part in path:
-            node = node[part]
-        values.append(node)
-    return np.array(values, dtype=float)
+    return np.array([_at(c, path) for c in cfgs], dtype=float)
 
 
 def _check_same_structure(cfgs: Sequence[Mapping[str, Any]]) -> None:
@@ -233,13 +234,7 @@ def _check_same_structure(cfgs: Sequence[Mapping[str, Any]]) -> None:
     paths = [k.split(".") for k in mixed]
 
     def values(c: Mapping[str, Any]) -> list[Any]:
-        out = []
-        for path in paths:
-            node: Any = c
-            for part in path:
-                node = node[part]
-            out.append(node)
-        return out
+        return [_at(c, path) for path in paths]
 
     def refuse(i: int, keys: Sequence[str]) -> None:
         from .config import get_dotted
