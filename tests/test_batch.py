@@ -48,6 +48,13 @@ def test_a_batch_refuses_variants_that_differ_in_structure() -> None:
     b = config.load("case2", overrides=["control.period=0.01"])
     with pytest.raises(ValueError, match="control.period"):
         simulate_batch([a, b])
+    # A fixed key in a section that also holds batchable ones (plant.mass is batchable), in a
+    # later variant: named with its index.
+    c = config.load("case2", overrides=["plant.integrator=euler", "plant.mass=30"])
+    with pytest.raises(ValueError, match=r"variant 2: plant.integrator differs from variant 0"):
+        simulate_batch([a, config.load("case2", overrides=["plant.mass=30"]), c])
+    with pytest.raises(ValueError, match=r"variant 1: plan.duration differs"):
+        simulate_batch([a, config.load("case2", overrides=["plan.duration=12"])])
 
 
 def test_the_mass_sweep_stays_stable_and_finite() -> None:
