@@ -184,11 +184,27 @@ def _replay(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, dict[s
 STOP_IDS = [0x02E, 0x02D, 0x027, 0x00E, 0x00D, 0x007]  # ODrive disarm: nodes 1 then 0
 
 
+class _MonotonicTime:
+    """``time`` for python-can's virtual bus, whose send stamps frames with time.time(): a wall
+    clock being slewed (an NTP daemon corrects tens of ms at up to 8 %) would move the stamps
+    of the replay under test, whose deadlines are on CLOCK_MONOTONIC."""
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(time, name)
+
+    @staticmethod
+    def time() -> float:
+        return time.monotonic()
+
+
 @pytest.mark.slow
-def test_replay_reproduces_the_frames_and_their_timing(demo, capsys) -> None:
+def test_replay_reproduces_the_frames_and_their_timing(demo, capsys, monkeypatch) -> None:
+    import can.interfaces.virtual
+
     drive_path, _, _ = demo
     logged = sorted((f for f in load(drive_path).frames if f.direction == "tx"),
                     key=lambda f: f.timestamp)
+    monkeypatch.setattr(can.interfaces.virtual, "time", _MonotonicTime())
     channel = _channel()
     listener = _listen(channel)
     try:
@@ -204,7 +220,7 @@ def test_replay_reproduces_the_frames_and_their_timing(demo, capsys) -> None:
         (f.arbitration_id, f.data) for f in logged]
     assert [m.arbitration_id for m in got[n:]] == STOP_IDS  # the final stop
     # Timing: the gaps between frames as logged and as replayed (the virtual bus stamps each
-    # frame with the wall time of its send).
+    # frame with the time of its send, here on the monotonic clock).
     error = np.abs(np.diff([m.timestamp for m in got[:n]]) - np.diff([f.timestamp
                                                                        for f in logged]))
     p99 = float(np.percentile(error, 99))
