@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -306,11 +306,16 @@ def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def get_dotted(data: Mapping[str, Any], dotted: str) -> Any:
+def get_path(data: Mapping[str, Any], path: Sequence[str]) -> Any:
+    """The value at ``path`` (keys, outermost first); get_dotted with the key split already."""
     node: Any = data
-    for part in dotted.split("."):
+    for part in path:
         node = node[part]
     return node
+
+
+def get_dotted(data: Mapping[str, Any], dotted: str) -> Any:
+    return get_path(data, dotted.split("."))
 
 
 def case_path(case: str) -> Path:

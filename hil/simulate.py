@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .config import get_path
 from .control import Controller, Gains, Limits
 from .metrics import tracking_measures
 from .model import RobotParams, step_dynamic, step_kinematic
@@ -210,16 +211,9 @@ BATCHABLE = frozenset(
 )
 
 
-def _at(cfg: Mapping[str, Any], path: Sequence[str]) -> Any:
-    node: Any = cfg
-    for part in path:
-        node = node[part]
-    return node
-
-
 def _stack(cfgs: Sequence[Mapping[str, Any]], dotted: str) -> FloatArray:
     path = dotted.split(".")
-    return np.array([_at(c, path) for c in cfgs], dtype=float)
+    return np.array([get_path(c, path) for c in cfgs], dtype=float)
 
 
 def _check_same_structure(cfgs: Sequence[Mapping[str, Any]]) -> None:
@@ -234,7 +228,7 @@ def _check_same_structure(cfgs: Sequence[Mapping[str, Any]]) -> None:
     paths = [k.split(".") for k in mixed]
 
     def values(c: Mapping[str, Any]) -> list[Any]:
-        return [_at(c, path) for path in paths]
+        return [get_path(c, path) for path in paths]
 
     def refuse(i: int, keys: Sequence[str]) -> None:
         from .config import get_dotted

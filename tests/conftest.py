@@ -9,7 +9,11 @@ has one (see docs/vcan.md).
 from __future__ import annotations
 
 import functools
+import threading
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -54,3 +58,47 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 def vcan_channel() -> str:
     """The SocketCAN channel the bus tests use."""
     return VCAN_CHANNEL
+
+
+@dataclass
+class RunningPlant:
+    """A plant serving python-can's virtual bus in a thread (see :func:`plant_thread`)."""
+
+    spec: Any  # hil.bridge.bus.BusSpec
+    plant: Any  # hil.bridge.plant.Plant
+    stop: threading.Event
+    thread: threading.Thread
+
+
+@pytest.fixture
+def plant_thread() -> Iterator[Callable[[Mapping[str, Any], str], RunningPlant]]:
+    """``start(cfg, channel)``: the configuration's plant serving ``virtual:channel`` in a
+    thread; every one started is stopped and joined after the test."""
+    from hil.bridge.bus import BusSpec, open_bus
+    from hil.bridge.plant import Plant
+    from hil.bridge.plant_loop import serve
+
+    running: list[RunningPlant] = []
+
+    def start(cfg: Mapping[str, Any], channel: str) -> RunningPlant:
+        spec = BusSpec("virtual", channel, 500000)
+        plant = Plant.from_config(cfg)
+        bus = open_bus(spec)
+        stop = threading.Event()
+
+        def target() -> None:
+            try:
+                serve(bus, plant, stop)
+            finally:
+                bus.shutdown()
+
+        thread = threading.Thread(target=target, daemon=True)
+        thread.start()
+        r = RunningPlant(spec, plant, stop, thread)
+        running.append(r)
+        return r
+
+    yield start
+    for r in running:
+        r.stop.set()
+        r.thread.join(timeout=5)

@@ -25,12 +25,12 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+from conftest import RunningPlant
 
 from drivers.cia402 import (
     EMCY_SYNC_TIMEOUT,
@@ -49,7 +49,6 @@ from hil.bridge.bus import BusSpec, open_bus
 from hil.bridge.census import Census
 from hil.bridge.drive import Drive, DriveFault, DriveOptions
 from hil.bridge.plant import Plant
-from hil.bridge.plant_loop import serve
 from hil.bridge.wheels import configured_wheels, make_host
 from hil.cli import main
 from hil.simulate import build_plan, simulate
@@ -64,41 +63,13 @@ LENIENT = 0.25
 _names = itertools.count()
 
 
-@dataclass
-class Running:
-    spec: BusSpec
-    plant: Plant
-    stop: threading.Event
-    thread: threading.Thread
-
-
 @pytest.fixture
-def start_plant() -> Iterator[Callable[..., Running]]:
-    running: list[Running] = []
+def start_plant(plant_thread) -> Callable[..., RunningPlant]:
+    def start(robot: str, case: str = "rest", overrides: list[str] | None = None) -> RunningPlant:
+        return plant_thread(config.load(case, robot, overrides or []),
+                            f"test-cia402-{next(_names)}")
 
-    def start(robot: str, case: str = "rest", overrides: list[str] | None = None) -> Running:
-        cfg = config.load(case, robot, overrides or [])
-        spec = BusSpec("virtual", f"test-cia402-{next(_names)}", 500000)
-        plant = Plant.from_config(cfg)
-        bus = open_bus(spec)
-        stop = threading.Event()
-
-        def target() -> None:
-            try:
-                serve(bus, plant, stop)
-            finally:
-                bus.shutdown()
-
-        thread = threading.Thread(target=target, daemon=True)
-        thread.start()
-        r = Running(spec, plant, stop, thread)
-        running.append(r)
-        return r
-
-    yield start
-    for r in running:
-        r.stop.set()
-        r.thread.join(timeout=5)
+    return start
 
 
 def make_drive(robot: str, spec: BusSpec, case: str, overrides: list[str], bus: can.BusABC,

@@ -14,19 +14,17 @@ import contextlib
 import itertools
 import threading
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 import pytest
+from conftest import RunningPlant
 
 from drivers.base import WheelMount
 from drivers.odrive import OdriveHost
 from hil import config
 from hil.bridge.bus import BusSpec, open_bus
 from hil.bridge.drive import Drive, DriveFault, DriveOptions
-from hil.bridge.plant import Plant
-from hil.bridge.plant_loop import serve
 from hil.cli import main
 from hil.simulate import simulate
 
@@ -37,41 +35,13 @@ LENIENT = 0.25
 _names = itertools.count()
 
 
-@dataclass
-class Running:
-    spec: BusSpec
-    plant: Plant
-    stop: threading.Event
-    thread: threading.Thread
-
-
 @pytest.fixture
-def start_plant() -> Iterator:
-    running: list[Running] = []
+def start_plant(plant_thread) -> Callable[..., RunningPlant]:
+    def start(case: str = "rest", overrides: list[str] | None = None) -> RunningPlant:
+        return plant_thread(config.load(case, overrides=overrides or []),
+                            f"test-bridge-{next(_names)}")
 
-    def start(case: str = "rest", overrides: list[str] | None = None) -> Running:
-        cfg = config.load(case, overrides=overrides or [])
-        spec = BusSpec("virtual", f"test-bridge-{next(_names)}", 500000)
-        plant = Plant.from_config(cfg)
-        bus = open_bus(spec)
-        stop = threading.Event()
-
-        def target() -> None:
-            try:
-                serve(bus, plant, stop)
-            finally:
-                bus.shutdown()
-
-        thread = threading.Thread(target=target, daemon=True)
-        thread.start()
-        r = Running(spec, plant, stop, thread)
-        running.append(r)
-        return r
-
-    yield start
-    for r in running:
-        r.stop.set()
-        r.thread.join(timeout=5)
+    return start
 
 
 def drive_once(spec: BusSpec, case: str, overrides: list[str], **options: float) -> Drive:

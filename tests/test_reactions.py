@@ -76,6 +76,12 @@ def fresh(hosts: list[FakeHost], wall: list[float], which=(0, 1)) -> None:
         hosts[i].feedback.stamp = wall[0]
 
 
+def tick(hosts: list[FakeHost], wall: list[float], which=(0, 1)) -> None:
+    """One period of wall time, with fresh feedback from the hosts ``which``."""
+    wall[0] += DT
+    fresh(hosts, wall, which)
+
+
 def test_fresh_feedback_runs_and_a_gap_holds_then_stops() -> None:
     r, hosts, wall, sink = make()
     assert r.hold_cycles == 5 and r.stale_cycles == 3  # 25 ms / 5 ms
@@ -83,14 +89,12 @@ def test_fresh_feedback_runs_and_a_gap_holds_then_stops() -> None:
     assert r.cycle(t) == RUN  # the cycle the drivers armed in
     for _ in range(3):
         t += DT
-        wall[0] += DT
-        fresh(hosts, wall)
+        tick(hosts, wall)
         assert r.cycle(t) == RUN and r.moved
     verdicts = []
     while True:  # node 1 falls silent
         t += DT
-        wall[0] += DT
-        fresh(hosts, wall, (1,))
+        tick(hosts, wall, (1,))
         v = r.cycle(t)
         verdicts.append(v)
         if v == STOP:
@@ -109,8 +113,7 @@ def test_hold_cycles_below_the_timeout_stop_sooner() -> None:
     out = []
     for _ in range(3):
         t += DT
-        wall[0] += DT
-        fresh(hosts, wall, (0,))  # node 0 (left) falls silent
+        tick(hosts, wall, (0,))  # node 0 (left) falls silent
         out.append(r.cycle(t))
     assert out == [HOLD, HOLD, STOP]
     assert r.stop_index == 1
@@ -120,8 +123,7 @@ def test_hold_cycles_below_the_timeout_stop_sooner() -> None:
     r.cycle(0.0)
     wall[0] += DT
     assert r.cycle(DT) == HOLD
-    wall[0] += DT
-    fresh(hosts, wall)
+    tick(hosts, wall)
     assert r.cycle(2 * DT) == RUN
 
 
@@ -162,8 +164,7 @@ def test_a_driver_error_stops_and_a_reboot_is_not_rearmed_by_default() -> None:
     hosts[1].feedback.state = "IDLE"
     hosts[1].feedback.errors = ["DRV_FAULT"]
     hosts[1].error = "node 0: axis error 0x00000020 DRV_FAULT"
-    wall[0] += DT
-    fresh(hosts, wall)
+    tick(hosts, wall)
     assert r.cycle(DT) == STOP
     assert r.stop_index == 1 and r.stop_why == "left closed loop (state IDLE)"
 
@@ -171,8 +172,7 @@ def test_a_driver_error_stops_and_a_reboot_is_not_rearmed_by_default() -> None:
     r.cycle(0.0)
     hosts[0].feedback.armed = False
     hosts[0].feedback.state = "IDLE"  # no error: a reboot
-    wall[0] += DT
-    fresh(hosts, wall)
+    tick(hosts, wall)
     assert r.cycle(DT) == STOP and r.stop_index == 0
     assert r.stop_why == (
         "back in IDLE without an error (a reboot, or another node set it idle): not re-armed "
@@ -190,8 +190,7 @@ def test_a_rebooted_driver_is_rearmed_when_configured() -> None:
     verdicts = []
     for k in range(10):
         t += DT
-        wall[0] += DT
-        fresh(hosts, wall)
+        tick(hosts, wall)
         if k == 6:
             hosts[0].feedback.armed = True
             hosts[0].feedback.state = "CLOSED_LOOP_CONTROL"
@@ -210,8 +209,7 @@ def test_a_rearm_that_does_not_take_stops() -> None:
     hosts[0].feedback.state = "IDLE"
     t = 0.0
     while (v := r.cycle(t := t + DT)) != STOP:
-        wall[0] += DT
-        fresh(hosts, wall)
+        tick(hosts, wall)
         assert v == ZERO
     assert r.stop_why == "rebooted and not back in closed loop within 0.2 s (state IDLE)"
 

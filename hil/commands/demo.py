@@ -31,8 +31,8 @@ if TYPE_CHECKING:
     from ..bridge.drive import Drive
     from ..sessionlog import SessionLog
 from .common import emit_json, info, load_config
-from .drive import add_session_arguments, drive_options, header, log_run, report, run_session
-from .logs import demo_log_paths, open_log, results, writer_below_loop
+from .drive import add_session_arguments, drive_log, drive_options, header, report, run_session
+from .logs import demo_log_paths, open_log, results
 
 # A child process needs time to import numpy before its drivers answer (more in a slow VM).
 CHILD_WAIT_S = 30.0
@@ -97,20 +97,13 @@ def run(args: argparse.Namespace) -> int:
 
     stop = threading.Event()
     drive_log_path, plant_log_path = demo_log_paths(args.log) if args.log else (None, None)
-    log = None
-    if drive_log_path is not None:
-        log = open_log(drive_log_path, cfg, "hil drive", log_run(cfg, spec, "hil demo"))
-        writer_below_loop(log, args)
-    try:
+    with drive_log(drive_log_path, cfg, spec, "hil demo", args) as log:
         drive, status, plant_summary = _run(args, cfg, spec, in_process, announce, stop, log,
                                             plant_log_path)
         summary = drive.summary()
         if log is not None:
             log.log_metadata("results", results(summary, status))
-    finally:
-        if log is not None:
-            log.close()
-    if log is not None:
+    if drive_log_path is not None:
         info(f"logs written to {drive_log_path} (controller) and {plant_log_path} (plant)")
     report(summary)
     sim = simulate(cfg).summary()

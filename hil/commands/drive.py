@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import argparse
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any, cast
 
 from ..bridge.bus import BUS_HELP, BusSpec, open_bus, resolve
@@ -176,26 +177,37 @@ def log_run(cfg: Mapping[str, Any], spec: BusSpec, command: str) -> dict[str, An
             "bus": spec.as_dict()}
 
 
+@contextmanager
+def drive_log(
+    path: str | None, cfg: Mapping[str, Any], spec: BusSpec, command: str,
+    args: argparse.Namespace,
+) -> Iterator[SessionLog | None]:
+    """The drive's session log at ``path`` (None or empty: no log), closed however the run
+    ends."""
+    if not path:
+        yield None
+        return
+    log = open_log(path, cfg, "hil drive", log_run(cfg, spec, command))
+    writer_below_loop(log, args)
+    try:
+        yield log
+    finally:
+        log.close()
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args)
     feas = ensure_feasible(cfg, args.fit, args.force)
     spec = resolve(args.bus, cfg)
     options = drive_options(cfg, args)
     stop = threading.Event()
-    log = None
-    if args.log:
-        log = open_log(args.log, cfg, "hil drive", log_run(cfg, spec, "hil drive"))
-        writer_below_loop(log, args)
-    try:
+    with drive_log(args.log, cfg, spec, "hil drive", args) as log:
         with stop_on_signals(stop):
             drive, status = run_session(cfg, spec, options, stop, lambda: header(cfg, spec), log)
         summary = drive.summary()
         if log is not None:
             log.log_metadata("results", results(summary, status))
-    finally:
-        if log is not None:
-            log.close()
-    if log is not None:
+    if args.log:
         info(f"log written to {args.log}")
     report(summary)
     if args.json:
