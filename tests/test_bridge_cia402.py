@@ -18,10 +18,8 @@ import contextlib
 import itertools
 import json
 import math
-import shutil
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -31,6 +29,7 @@ import can
 import numpy as np
 import pytest
 from conftest import RunningPlant
+from processes import BusListener, hil, sets
 
 from drivers.cia402 import (
     EMCY_SYNC_TIMEOUT,
@@ -344,28 +343,12 @@ VM_SHORT = [
 VM_KILL = ["plant.watchdog_timeout=1.0", "bus.feedback_timeout=0.5", "bus.arm_timeout=10"]
 
 
-def hil(*args: str, fifo: int | None = None) -> subprocess.Popen[str]:
-    """A hil process; ``fifo`` runs it at that SCHED_FIFO priority (root in the VM)."""
-    prefix = ["chrt", "-f", str(fifo)] if fifo is not None and shutil.which("chrt") else []
-    return subprocess.Popen(
-        [*prefix, sys.executable, "-m", "hil.cli", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
-
-
-def sets(overrides: list[str]) -> list[str]:
-    return [a for o in overrides for a in ("--set", o)]
-
-
-class Listener:
+class Listener(BusListener):
     """Watches the CiA 402 drives on vcan0 without sending anything: heartbeats, the
     statusword in TPDO1, EMCYs."""
 
     def __init__(self, channel: str, nodes: tuple[int, ...] = (1, 2)) -> None:
-        self.bus = can.Bus(interface="socketcan", channel=channel)
+        super().__init__(channel)
         self.nodes = nodes
         self.heartbeat: dict[int, int] = {}
         self.statusword: dict[int, int] = {}
@@ -382,26 +365,6 @@ class Listener:
             self.statusword[node] = int.from_bytes(data[:2], "little")
         elif arb - node == 0x080 and len(data) == 8:
             self.emcy[node].append(decode_emcy(data).code)
-
-    def until(self, what: Callable[[], bool], timeout: float,
-              alive: subprocess.Popen[str] | None = None) -> float:
-        start = time.monotonic()
-        while not what():
-            left = timeout - (time.monotonic() - start)
-            if alive is not None and alive.poll() is not None:
-                pytest.fail(f"ended with {alive.returncode}: {alive.communicate()[1]}")
-            assert left > 0, f"timed out waiting for {what.__name__}"
-            msg = self.bus.recv(timeout=min(left, 0.05))
-            if msg is not None:
-                self.feed(msg)
-        return time.monotonic() - start
-
-    def listen(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
-            msg = self.bus.recv(timeout=min(left, 0.05))
-            if msg is not None:
-                self.feed(msg)
 
     def heard(self) -> bool:
         return all(n in self.heartbeat for n in self.nodes)

@@ -13,16 +13,14 @@ from __future__ import annotations
 import json
 import math
 import re
-import shutil
 import signal
 import subprocess
-import sys
 import time
-from collections.abc import Callable, Iterator
-from pathlib import Path
+from collections.abc import Iterator
 
 import can
 import pytest
+from processes import BusListener, hil, sets
 
 from drivers.base import WheelMount
 from drivers.odrive import OdriveHost
@@ -31,7 +29,6 @@ from hil.simulate import build_plan
 
 pytestmark = pytest.mark.vcan
 
-ROOT = Path(__file__).resolve().parents[1]
 BUS = "socketcan:vcan0"
 START_S = 120.0  # a process's start-up in the VM (imports numpy, python-can, ...)
 # Generous for the VM, where three Python processes share two emulated CPUs on a host that
@@ -45,56 +42,16 @@ LENIENT = [f"plant.watchdog_timeout={WATCHDOG_S}", f"bus.feedback_timeout={FEEDB
 SHORT = ["plant.watchdog_timeout=2.0", "bus.feedback_timeout=1.0", "control.settle_time=0.5"]
 
 
-def hil(*args: str, fifo: int | None = None) -> subprocess.Popen[str]:
-    """A hil process; ``fifo`` runs it at that SCHED_FIFO priority (root in the VM)."""
-    prefix = ["chrt", "-f", str(fifo)] if fifo is not None and shutil.which("chrt") else []
-    return subprocess.Popen(
-        [*prefix, sys.executable, "-m", "hil.cli", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
-
-
-def sets(overrides: list[str]) -> list[str]:
-    return [a for o in overrides for a in ("--set", o)]
-
-
-class Listener:
+class Listener(BusListener):
     """Decodes the drivers' frames on vcan0 without sending anything."""
 
     def __init__(self, channel: str) -> None:
-        self.bus = can.Bus(interface="socketcan", channel=channel)
+        super().__init__(channel)
         self.hosts = {1: OdriveHost(1, WheelMount(1)), 0: OdriveHost(0, WheelMount(-1))}
 
-    def until(
-        self,
-        what: Callable[[], bool],
-        timeout: float,
-        alive: subprocess.Popen[str] | None = None,
-    ) -> float:
-        """Seconds until ``what()`` held; fails the test after ``timeout``, or as soon as the
-        process ``alive`` has ended (with its stderr)."""
-        start = time.monotonic()
-        while not what():
-            left = timeout - (time.monotonic() - start)
-            if alive is not None and alive.poll() is not None:
-                pytest.fail(f"ended with {alive.returncode}: {alive.communicate()[1]}")
-            assert left > 0, f"timed out waiting for {what.__name__}"
-            msg = self.bus.recv(timeout=min(left, 0.05))
-            if msg is not None:
-                for h in self.hosts.values():
-                    h.handle(msg)
-        return time.monotonic() - start
-
-    def listen(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while (left := end - time.monotonic()) > 0:
-            msg = self.bus.recv(timeout=min(left, 0.05))
-            if msg is not None:
-                for h in self.hosts.values():
-                    h.handle(msg)
+    def feed(self, msg: can.Message) -> None:
+        for h in self.hosts.values():
+            h.handle(msg)
 
     def heard(self) -> bool:
         return all(h.feedback.heartbeat_stamp is not None for h in self.hosts.values())
