@@ -30,15 +30,15 @@ from pathlib import Path
 from typing import Any
 
 import can
-import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap_checks import validate_all
 
 from hil import config
 from hil.cli import main
 from hil.config import public
-from hil.sessionlog import JsonDecoderFactory, SessionLog, load
+from hil.sessionlog import SessionLog, load
 from hil.sessionlog.analysis import summarize
 
 CASE = ["--case", "rest", "--set", "control.settle_time=0.5", "--set", "plant.watchdog_timeout=0.3"]
@@ -66,33 +66,12 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, dict[str
     return prefix.with_suffix(".mcap"), Path(f"{prefix}.plant.mcap"), result
 
 
-def _validated(path: Path) -> dict[str, int]:
-    """Every message of ``path`` through mcap's seeking reader, checked against its channel's
-    schema; message counts per topic."""
-    counts: dict[str, int] = {}
-    validators: dict[int, Any] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[JsonDecoderFactory()])
-        summary = reader.get_summary()
-        assert summary is not None and summary.statistics is not None
-        for schema, channel, _message, obj in reader.iter_decoded_messages():
-            assert schema is not None and schema.encoding == "jsonschema"
-            v = validators.get(schema.id)
-            if v is None:
-                spec = json.loads(schema.data)
-                v = validators[schema.id] = jsonschema.validators.validator_for(spec)(spec)
-            v.validate(obj)
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
-        assert sum(counts.values()) == summary.statistics.message_count
-    return counts
-
-
 @pytest.mark.slow
 def test_demo_log_writes_both_files_valid_against_their_schemas(demo) -> None:
     drive_path, plant_path, result = demo
     assert result["demo"]["logs"] == {"drive": str(drive_path), "plant": str(plant_path)}
-    drive = _validated(drive_path)
-    plant = _validated(plant_path)
+    drive = validate_all(drive_path)
+    plant = validate_all(plant_path)
     assert set(drive) == {"/can/rx", "/can/tx", "/reference", "/state/estimate", "/command",
                           "/loop", "/events", "/tf", "/scene"}
     assert set(plant) == {"/can/rx", "/can/tx", "/plant/truth", "/tf", "/events"}

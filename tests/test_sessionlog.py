@@ -15,8 +15,9 @@ import can
 import jsonschema
 import pytest
 from mcap.reader import make_reader
+from mcap_checks import validate_all
 
-from hil.sessionlog import SCHEMAS, TOPICS, JsonDecoderFactory, SessionLog, load
+from hil.sessionlog import SCHEMAS, TOPICS, SessionLog, load
 from hil.sessionlog.reader import metadata_value
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,30 +26,6 @@ ROOT = Path(__file__).resolve().parents[1]
 def hil(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "hil.cli", *args], capture_output=True,
                           text=True, timeout=300)
-
-
-def validate_all(path: Path) -> dict[str, int]:
-    """Every message against its channel's schema, through mcap's seeking reader and a JSON
-    decoder; returns the message count per topic."""
-    counts: dict[str, int] = {}
-    validators: dict[int, Any] = {}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[JsonDecoderFactory()])
-        summary = reader.get_summary()
-        assert summary is not None and summary.statistics is not None
-        for schema, channel, _message, obj in reader.iter_decoded_messages():
-            assert schema is not None and schema.encoding == "jsonschema"
-            assert channel.message_encoding == "json"
-            assert schema.name == TOPICS[channel.topic]
-            if channel.id not in validators:
-                spec = json.loads(schema.data)
-                cls = jsonschema.validators.validator_for(spec)
-                cls.check_schema(spec)
-                validators[channel.id] = cls(spec)
-            validators[channel.id].validate(obj)
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
-        assert sum(counts.values()) == summary.statistics.message_count
-    return counts
 
 
 @pytest.fixture(scope="module")
