@@ -31,7 +31,7 @@ import os
 import sys
 import tempfile
 import time
-from typing import Any
+from typing import Any, TextIO
 
 import can
 import numpy as np
@@ -267,6 +267,18 @@ def run(argv: list[str]) -> dict[str, Any]:
     return result
 
 
+def _lateness_table(r: dict[str, Any], width: int, out: TextIO) -> None:
+    """Lateness per variant (``r["loop"]``), then per round (``r["rounds"]``)."""
+    print(f"  {'run':{width}}{'lat p50':>9}{'lat p99':>9}{'lat max':>9}{'misses':>8}   [us]",
+          file=out)
+    rows = list(r["loop"].items())
+    rows += [(f" round {i + 1} {name[0]}", s) for i, row in enumerate(r["rounds"])
+             for name, s in row.items()]
+    for name, s in rows:
+        print(f"  {name:{width}}{s['lateness_p50_us']:9.1f}{s['lateness_p99_us']:9.1f}"
+              f"{s['lateness_max_us']:9.1f}{s['misses']:8d}", file=out)
+
+
 def _print(r: dict[str, Any]) -> None:
     out = sys.stderr
     print(f"session logging on a {r['period_s'] * 1e3:g} ms loop, {r['cycles_per_variant']} "
@@ -276,14 +288,7 @@ def _print(r: dict[str, Any]) -> None:
     for kind, p in r["log_call_cost"].items():
         print(f"  {kind:10}{p['p50_us']:9.2f}{p['p99_us']:9.2f}{p['p999_us']:9.2f}"
               f"{p['max_us']:9.1f}", file=out)
-    print(f"  {'run':10}{'lat p50':>9}{'lat p99':>9}{'lat max':>9}{'misses':>8}   [us]",
-          file=out)
-    rows = [(name, s) for name, s in r["loop"].items()]
-    rows += [(f" round {i + 1} {name[0]}", s) for i, row in enumerate(r["rounds"])
-             for name, s in row.items()]
-    for name, s in rows:
-        print(f"  {name:10}{s['lateness_p50_us']:9.1f}{s['lateness_p99_us']:9.1f}"
-              f"{s['lateness_max_us']:9.1f}{s['misses']:8d}", file=out)
+    _lateness_table(r, 10, out)
     f = r["log_file"]
     print(f"  p99 lateness with logging / without: "
           f"{r['lateness_p99_ratio_logging_to_baseline']:.2f}; log {f['messages']} messages, "
@@ -295,14 +300,7 @@ def _print(r: dict[str, Any]) -> None:
     rt = f", loop at SCHED_FIFO {d['rt_priority']}" if d["rt_priority"] else ""
     print(f"the drive's loop against the plant thread ({d['case']}{rt}), without and with both "
           "session logs:", file=out)
-    print(f"  {'run':12}{'lat p50':>9}{'lat p99':>9}{'lat max':>9}{'misses':>8}   [us]",
-          file=out)
-    rows = [(name, s) for name, s in d["loop"].items()]
-    rows += [(f" round {i + 1} {name[0]}", s) for i, row in enumerate(d["rounds"])
-             for name, s in row.items()]
-    for name, s in rows:
-        print(f"  {name:12}{s['lateness_p50_us']:9.1f}{s['lateness_p99_us']:9.1f}"
-              f"{s['lateness_max_us']:9.1f}{s['misses']:8d}", file=out)
+    _lateness_table(d, 12, out)
     ratios = d["ratios_logging_to_baseline"]
     print("  lateness with logging / without: " + ", ".join(f"{k} {v:.2f}"
                                                         for k, v in ratios.items()), file=out)
