@@ -48,13 +48,12 @@ from drivers.odrive import CMD_GET_ENCODER_ESTIMATES, arbitration_id
 
 from ..bridge.physics import Truth
 from ..bridge.plant import Plant, PlantEvent
+from ..bridge.reactions import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 from .spec import FRAME_KINDS, Fault, FaultPlan
 
 PENDING, ACTIVE, DONE = 0, 1, 2
 FEEDBACK, COMMANDS = "feedback", "commands"
 REORDER_TIMEOUT_S = 0.05  # a held-back frame with nothing to follow it goes after this long
-CAN_ERR_BUSOFF = 0x00000040  # linux/can/error.h
-CAN_ERR_RESTARTED = 0x00000100
 ODRIVE_DEFAULT_ERROR = {"0.6": 0x00000020, "0.5": 0x00000040}  # DRV_FAULT; 0.5 MOTOR_FAILED
 CIA402_DEFAULT_EMCY = 0x2310  # continuous over-current
 _UNUSED_ODRIVE_CMD = 0x1F
