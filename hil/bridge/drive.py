@@ -358,6 +358,7 @@ class Drive:
         steppers = [h if isinstance(h, SteppedArming) else None for h in hosts]
         pollers = [st for st in steppers if st is not None]
         sync = self.uses_sync
+        sync_out = [sync_frame()]  # the same frame every cycle: built once, off the loop
         dlog = self.dlog
 
         def arming(k: int, deadline: float) -> bool:
@@ -370,7 +371,7 @@ class Drive:
                     beats[i] = h.feedback.heartbeat_stamp
                     send(h.arm_frames(mode))
                 if sync:
-                    send([sync_frame()])  # the 402 bring-up reads the statusword on SYNC
+                    send(sync_out)  # the 402 bring-up reads the statusword on SYNC
                 return True
             for i, h in enumerate(hosts):
                 st = steppers[i]
@@ -408,7 +409,7 @@ class Drive:
             send(right.command_frames(0.0))  # feeds the watchdogs while waiting
             send(left.command_frames(0.0))  # (CiA 402: nothing; poll() owns RPDO1 meanwhile)
             if sync:
-                send([sync_frame()])
+                send(sync_out)
             return True
 
         def step(k: int, deadline: float) -> bool:
@@ -461,7 +462,7 @@ class Drive:
             for st in pollers:  # CiA 402: heartbeat supervision (sends nothing once armed)
                 send(st.poll(deadline))
             if sync:
-                send([sync_frame()])  # after the RPDOs: the drives apply them on it
+                send(sync_out)  # after the RPDOs: the drives apply them on it
             record(j, state, a, b)
             if dlog is not None:
                 dlog.cycle(j, state, a, b, rows[j])
