@@ -70,6 +70,22 @@ def cluster_chunk(sweep: Sweep, cid: ChunkId, engine: str,
     return run_chunk(sweep, cid, engine)
 
 
+def first_chunk(cluster: Cluster, sweep: Sweep, cid: ChunkId,
+                engine: str) -> tuple[NDArray[np.float64], float]:
+    """One chunk on one worker and the seconds it took there, round trip included: it times
+    the cluster for the estimate. The worker runs one variant first, so that its compile (or
+    cache load) of the kernel is not counted."""
+    client = cluster.client
+    worker = next(iter(client.scheduler_info().get("workers", {})), None)
+    pin = {"workers": [worker], "allow_other_workers": False} if worker else {}
+    client.submit(cluster_chunk, sweep, (cid[0], cid[1], cid[1] + 1), engine, cluster.threads,
+                  pure=False, **pin).result()
+    t0 = time.monotonic()
+    cols = client.submit(cluster_chunk, sweep, cid, engine, cluster.threads, pure=False,
+                         **pin).result()
+    return np.asarray(cols), time.monotonic() - t0
+
+
 def run_dask(cluster: Cluster, sweep: Sweep, chunks: Sequence[ChunkId], engine: str, sink: Sink,
              stop: threading.Event, progress: Callable[[int], None]) -> Outcome:
     from distributed import wait

@@ -115,6 +115,18 @@ def test_a_sweep_too_long_is_refused_with_its_estimate() -> None:
     assert "ns per variant-step" in line
 
 
+@pytest.mark.slow
+def test_a_sweep_too_long_for_the_cluster_is_refused_with_its_estimate(tmp_path: Path) -> None:
+    pytest.importorskip("distributed")
+    out = tmp_path / "rows.jsonl"
+    line = one_line_error(hil("sweep", "--vary", "robot.mass", "--values", "10:20:100000000",
+                              "--dask", "local", "--workers", "2", "--out", str(out),
+                              timeout=600),
+                          "100,000,000 variants", "estimated", "--max-time")
+    assert "ns per variant-step" in line
+    assert not out.exists()
+
+
 def test_quiet_json_prints_no_table(tmp_path: Path) -> None:
     proc = hil("sweep", "--vary", "robot.mass", "--values", "10:30:50", *FAST, "--quiet",
                "--json")

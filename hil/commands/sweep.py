@@ -542,28 +542,32 @@ def _run(args: argparse.Namespace, sweep: Sweep, engine: str, gather: Gather,
             run_chunk(sweep, (0, 0, 1), engine)  # compiled now, or loaded from the cache
             if time.monotonic() - tc > 2.0:
                 say(f"kernel compiled in {time.monotonic() - tc:.0f} s (cached for later runs)")
-        tc = time.monotonic()
-        cols = run_chunk(sweep, first[0], engine) if cluster is None else None
-        if cols is not None:
-            per = (time.monotonic() - tc) / first[0][2]
-            gather(first[0], cols)
-            done = cols.shape[0]
-            estimate = per * (sweep.n - done)
-            ns = 1e9 * per / steps
-            say(f"{sweep.n:,} variants x {steps:,} steps: about {human_duration(estimate)} "
-                 f"({ns:.3g} ns per variant-step), memory about {memory / 2**20:,.0f} MB")
-            if estimate <= args.max_time:
-                for line in preamble:
-                    info(line)
-                preamble.clear()
-            else:
-                raise UsageError(
-                    f"{sweep.n:,} variants x {steps:,} steps: estimated "
-                    f"{human_duration(estimate)} ({ns:.3g} ns per variant-step), over --max-time "
-                    f"{args.max_time:g} s: give --max-time {math.ceil(estimate * 1.5)} (or more) "
-                    "to run it" + ("" if args.out else ", with --out FILE to keep its rows"))
+        if cluster is None:
+            tc = time.monotonic()
+            cols = run_chunk(sweep, first[0], engine)
+            seconds = time.monotonic() - tc
+            parallel = 1  # the kernel already spread the chunk over the threads
         else:
-            rest = first + rest
+            # Timed on one of the cluster's workers: the estimate is that worker's speed times
+            # the number of workers.
+            from ..dask_run import first_chunk
+
+            cols, seconds = first_chunk(cluster, sweep, first[0], engine)
+            parallel = max(1, cluster.workers())
+        per = seconds / first[0][2]
+        gather(first[0], cols)
+        done = cols.shape[0]
+        estimate = per * (sweep.n - done) / parallel
+        ns = 1e9 * per / steps
+        say(f"{sweep.n:,} variants x {steps:,} steps: about {human_duration(estimate)} "
+             f"({ns:.3g} ns per variant-step{' on one worker' if cluster else ''}), memory "
+             f"about {memory / 2**20:,.0f} MB")
+        if estimate > args.max_time:
+            raise UsageError(
+                f"{sweep.n:,} variants x {steps:,} steps: estimated "
+                f"{human_duration(estimate)} ({ns:.3g} ns per variant-step), over --max-time "
+                f"{args.max_time:g} s: give --max-time {math.ceil(estimate * 1.5)} (or more) "
+                "to run it" + ("" if args.out else ", with --out FILE to keep its rows"))
     for line in preamble:
         info(line)
     preamble.clear()
