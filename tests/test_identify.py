@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from hil import config
-from hil.core.identify import Unobservable, identify
+from hil.core.identify import Unobservable, driver_limited, identify
 from hil.simulate import simulate
 from hil.yaml_edit import set_values
 
@@ -76,6 +76,42 @@ def test_recovers_a_truth_the_model_does_not_know(truth: dict[str, float]) -> No
     assert ident.fit["r2"]["v"] > 0.8 and ident.fit["r2"]["w"] > 0.9
 
 
+def test_driver_limited_is_the_torque_mode_velocity_limit_and_the_torque_limit() -> None:
+    import numpy as np
+
+    # speed limit 20 rad/s, gain 2 N m s/rad: headroom (20 - |w|) 2 in the direction of motion.
+    tau = np.array([5.0, 7.0, -7.0, -7.0, 7.9, 8.0, 3.0, np.nan])
+    w = np.array([17.0, 17.0, 17.0, -17.0, 0.0, 0.0, -25.0, 1.0])
+    cut = driver_limited(tau, w, 20.0, 2.0, 8.0, margin=0.0)
+    # 5 < 6 kept; 7 > 6 onward cut; braking kept; onward backwards cut; below the torque limit
+    # kept; at it cut; braking past the limit kept; NaN is not a cut.
+    assert cut.tolist() == [False, True, False, True, False, True, False, False]
+    # The margin widens the band: 5.5 >= 0.9 * 6.
+    assert driver_limited(np.array([5.5]), np.array([17.0]), 20.0, 2.0).tolist() == [True]
+
+
+def test_cycles_a_driver_cut_are_left_out() -> None:
+    """Commands the drivers did not apply (here: logged 1.6 times the torque at the fastest 3 %
+    of the run, as when a driver holds a wheel below its speed limit) bias the fit; left out,
+    the truth is found again."""
+    import numpy as np
+
+    cfg = config.load("identify", config.CONFIG_DIR / "robot-real.yaml", truth_sets(TRUTH))
+    result = simulate(cfg)
+    w_r, w_l, x, y, phi = feedback_arrays(result)
+    fast = np.maximum(np.abs(w_r), np.abs(w_l))
+    cut = fast >= np.quantile(fast, 0.97)
+    tau_r, tau_l = result.command[0].copy(), result.command[1].copy()
+    tau_r[cut] *= 1.6
+    tau_l[cut] *= 1.6
+    fc = friction_truth(cfg, TRUTH["mass"])
+    biased = identify(result.t, tau_r, tau_l, w_r, w_l, x, y, phi, R, B)
+    assert abs(biased.params["mass"].value / TRUTH["mass"] - 1) > 0.05
+    ident = identify(result.t, tau_r, tau_l, w_r, w_l, x, y, phi, R, B, limited=cut)
+    within({k: e.value for k, e in ident.params.items()}, TRUTH, fc)
+    assert ident.fit["limited_cycles"] == int(cut.sum())
+
+
 def test_a_straight_run_leaves_the_cm_offset_and_inertia_unobservable() -> None:
     cfg = config.load("rest", config.CONFIG_DIR / "robot-real.yaml",
                       ["plant.encoder.cpr=null", "plant.encoder.speed_noise=0"])
@@ -107,8 +143,19 @@ def test_the_command_on_a_sim_log_and_its_refusals(tmp_path: Path) -> None:
     cfg = config.load("identify", config.CONFIG_DIR / "robot-real.yaml", truth_sets(TRUTH))
     within(params, TRUTH, friction_truth(cfg, TRUTH["mass"]))
     assert data["robot"]["robot.mass"] == params["mass"]
-    assert set(data["fit"]) >= {"blocks", "r2", "rms_residual", "delay_s"}
+    assert set(data["fit"]) >= {"blocks", "r2", "rms_residual", "delay_s", "limited_cycles"}
     assert "robot.mass" in out.stderr and "95 % interval" in out.stderr
+    assert data["fit"]["limited_cycles"] == 0  # the drivers' speed limit is far above the run's
+
+    # The drivers' settings come from the log's configuration: with a speed limit the run
+    # reaches, the cycles near it are left out and said.
+    near = tmp_path / "near.mcap"
+    assert hil("sim", "--case", "identify", "--config", "config/robot-real.yaml", "--set",
+               "plant.speed_limit=7", "--log", str(near)).returncode == 0
+    out = hil("identify", str(near), "--json")
+    assert out.returncode == 0, out.stderr
+    limited = json.loads(out.stdout)["fit"]["limited_cycles"]
+    assert limited > 0 and f"{limited} cycles the drivers may have limited left out" in out.stderr
 
     # A kinematic run's commands are wheel speeds: refused with one line.
     kin = tmp_path / "kin.mcap"

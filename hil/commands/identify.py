@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .. import config, schema, yamlfile
-from ..core.identify import Identified, Unobservable, identify
+from ..core.identify import Identified, Unobservable, driver_limited, identify
 from ..errors import UsageError
 from ..sessionlog import load
 from ..yaml_edit import YamlEditError, set_values
@@ -94,9 +94,10 @@ def run(args: argparse.Namespace) -> int:
     r, b, source = _geometry(args, session.config)
     t, w_r, w_l, tau_r, tau_l, pose = _aligned(cmd, st, r, b, args.log)
     t = _actual_times(t, session.loop)
+    limited = _limited(session.config, tau_r, tau_l, w_r, w_l)
     try:
         result = identify(t, tau_r, tau_l, w_r, w_l, *pose, r, b, window=args.window,
-                          min_wheel_speed=args.min_wheel_speed)
+                          min_wheel_speed=args.min_wheel_speed, limited=limited)
     except Unobservable as e:
         raise UsageError(f"{args.log}: {e}") from None
     info(_text(result, args.log, r, b, source))
@@ -132,6 +133,21 @@ def _aligned(cmd: dict[str, Any], st: dict[str, Any], r: float, b: float,
     return common, (v + b * w) / r, (v - b * w) / r, right[i_c], left[i_c], pose
 
 
+def _limited(logged: dict[str, Any], tau_r: Any, tau_l: Any, w_r: Any, w_l: Any) -> Any:
+    """The cycles whose torque the drivers may have cut, by the driver settings of the log's
+    configuration (``plant.speed_limit``, ``plant.velocity_gain``, ``plant.torque_limit``, at
+    the wheel: what the drivers run with); None when the log does not say."""
+    plant = logged.get("plant") if isinstance(logged, dict) else None
+    try:
+        assert isinstance(plant, dict)
+        speed, gain = float(plant["speed_limit"]), float(plant["velocity_gain"])
+        torque = float(plant.get("torque_limit") or np.inf)
+    except (AssertionError, KeyError, TypeError, ValueError):
+        return None
+    return driver_limited(tau_r, w_r, speed, gain, torque) | driver_limited(tau_l, w_l, speed,
+                                                                            gain, torque)
+
+
 def _actual_times(t: Any, loop: dict[str, Any]) -> Any:
     """The cycles' run times moved by their lateness (``/loop``, a bus log): when the state was
     read and the command sent. An offline log has no loop timing: its times are exact."""
@@ -149,6 +165,8 @@ def _text(result: Identified, log: str, r: float, b: float, source: str) -> str:
     p = result.params
     lines = [f"{log}: {result.fit['blocks']} blocks of {result.fit['block_s'] * 1e3:.0f} ms, "
              f"command-to-torque delay {result.fit['delay_s'] * 1e3:.1f} ms; "
+             + (f"{result.fit['limited_cycles']} cycles the drivers may have limited left "
+                "out; " if result.fit["limited_cycles"] else "") +
              f"r = {r:g} m, b = {b:g} m from {source}",
              f"{'':26}{'estimate':>12}{'95 % interval':>28}"]
     for key, label, unit in (

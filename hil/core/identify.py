@@ -17,8 +17,10 @@ intervals come from the parameters' covariance, through the delta method for
 d = (m d) / m and I = (I + m d^2) - (m d)^2 / m.
 
 Blocks where a wheel turns slower than ``min_wheel_speed`` or changes direction are left out:
-there the friction is stiction's, not F_c sign(w). A log that does not excite a parameter (its
-column zero, or explained by the others) is refused, naming the parameter and what is missing.
+there the friction is stiction's, not F_c sign(w). So are blocks with a cycle whose torque the
+drivers may have cut (:func:`driver_limited`): the commands are then not the torques. A log
+that does not excite a parameter (its column zero, or explained by the others) is refused,
+naming the parameter and what is missing.
 """
 
 from __future__ import annotations
@@ -130,6 +132,27 @@ class Windows:
         return a
 
 
+def driver_limited(
+    tau: FloatArray,
+    w: FloatArray,
+    speed_limit: float,
+    velocity_gain: float,
+    torque_limit: float = math.inf,
+    margin: float = 0.1,
+) -> NDArray[np.bool_]:
+    """Cycles whose commanded torque [N m] a driver may have cut, at wheel speed ``w`` [rad/s]:
+    in torque mode an ODrive-class driver will not push a wheel past its velocity limit, so it
+    holds the torque within (speed_limit - |w|) velocity_gain in the direction of motion, and
+    within ``torque_limit`` always. ``margin`` widens both bands by that share, for the lag and
+    noise of the speed estimate the driver limits with."""
+    tau, w = np.asarray(tau, dtype=np.float64), np.asarray(w, dtype=np.float64)
+    headroom = (speed_limit - np.abs(w)) * velocity_gain
+    onward = np.sign(tau) == np.sign(w)
+    with np.errstate(invalid="ignore"):
+        cut = onward & (np.abs(tau) >= (1.0 - margin) * headroom)
+        return np.asarray(cut | (np.abs(tau) >= (1.0 - margin) * torque_limit), dtype=np.bool_)
+
+
 def windows(
     t: FloatArray,
     tau_r: FloatArray,
@@ -143,6 +166,7 @@ def windows(
     path: FloatArray,
     heading: FloatArray,
     delay: float = 0.0,
+    limited: NDArray[np.bool_] | None = None,
 ) -> Windows:
     """Non-overlapping blocks of 2 ``length`` periods where both wheels turn steadily in one
     direction faster than ``min_wheel_speed``. Per block k..m..e: how much faster the robot
@@ -154,7 +178,8 @@ def windows(
     likewise phi with w'), and the hat-weighted sums of what drives v' and w'. Positions come
     from the encoders' angles (odometry), exact to a count: the noise of the speed estimates,
     which the controller reacts to, stays out of the measured side. ``t`` are the samples'
-    actual times; tau[k] is held from t[k] to t[k+1]."""
+    actual times; tau[k] is held from t[k] to t[k+1]. Cycles ``limited`` (whose torque the
+    drivers may not have applied as commanded) end the blocks around them."""
     dt = np.diff(t)
     n = t.size - 1
     # Over each period: the wheels' direction at its middle, the torque held.
@@ -180,6 +205,8 @@ def windows(
         & np.isfinite(path[1:]) & np.isfinite(path[:-1]) & np.isfinite(heading[1:])
         & np.isfinite(heading[:-1])
     )
+    if limited is not None:
+        finite &= ~np.asarray(limited, dtype=np.bool_)[:-1]
     slow = ~(np.minimum(np.abs(w_r), np.abs(w_l)) >= min_wheel_speed)  # NaN counts as slow
     period = float(np.median(dt)) if n else 0.0
     # A missed cycle (the loop skips late deadlines: the process stalled, and the feedback and
@@ -352,6 +379,7 @@ def identify(
     *,
     window: int = 20,
     min_wheel_speed: float = 0.2,
+    limited: NDArray[np.bool_] | None = None,
 ) -> Identified:
     """Estimates from per-cycle wheel torque commands [N m], wheel speeds [rad/s] and the
     odometry's pose (x, y [m], phi [rad]), all from the wheels' feedback.
@@ -359,7 +387,7 @@ def identify(
     The residuals are the measured second differences of path length and heading over each
     block less the model's prediction from the torques (output error), fitted by Gauss-Newton
     from the two equations' separate linear solutions, weighted per equation by its residual
-    spread."""
+    spread. Blocks with a cycle ``limited`` (see :func:`driver_limited`) are left out."""
     t, tau_r, tau_l, w_r, w_l, x, y, phi = (
         np.asarray(a, dtype=np.float64) for a in (t, tau_r, tau_l, w_r, w_l, x, y, phi)
     )
@@ -371,14 +399,15 @@ def identify(
     step = np.cos(mid) * np.diff(x) + np.sin(mid) * np.diff(y)
     path = np.concatenate([[0.0], np.cumsum(step)])
     period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    win = windows(t, tau_r, tau_l, w_r, w_l, r, b, window, min_wheel_speed, path, heading)
+    win = windows(t, tau_r, tau_l, w_r, w_l, r, b, window, min_wheel_speed, path, heading,
+                  limited=limited)
     _check_excitation(win.equation_error(r, b), win.count)
     # The delay from a command to its torque, unknown on a bus: the one that fits best, on a
     # grid over one control period.
     best: tuple[float, float, Any] | None = None
     for delay in np.linspace(0.0, period, 11):
         w_d = windows(t, tau_r, tau_l, w_r, w_l, r, b, window, min_wheel_speed, path, heading,
-                      float(delay))
+                      float(delay), limited)
         trial = _fit(w_d, r, b)
         if best is None or trial[0] < best[0]:
             best = (trial[0], float(delay), (w_d, *trial[1:]))
@@ -419,6 +448,7 @@ def identify(
     dur = float(np.median(np.diff(t))) * window if t.size > 1 else 0.0
     fit = {
         "blocks": win.count,
+        "limited_cycles": 0 if limited is None else int(np.count_nonzero(limited)),
         "delay_s": delay,  # command to torque, the best fit on the grid
         "block_s": 2.0 * dur,
         # Share of the measured changes of v and w over the windows that the model explains.
