@@ -8,6 +8,7 @@ Every figure and number in the page comes from the command shown next to it; rer
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -142,7 +143,9 @@ def realistic_case2() -> list[str]:
 NOTE = ("These are real-time runs (the 5 ms controller and the plant on one machine, the plant "
         "in a thread beside the loop): on a loaded machine they have missed and held cycles, "
         "which the fit leaves out (a block across a missed cycle) or absorbs as noise, and a run "
-        "stalled into a driver's watchdog is run again. The same identification offline "
+        "stalled into a driver's watchdog is run again. Cycles whose torque the emulated drivers "
+        "may have cut near their velocity limit are left out (docs/identify.md). The same "
+        "identification offline "
         "(`hil sim`, the same plants and encoders, no timing noise; `tests/test_identify.py`) "
         "is within 1 % for mass, inertia and friction and 0.3 mm for the CM offset.")
 
@@ -162,11 +165,14 @@ def identification_acceptance(tmp: Path) -> list[str]:
            "| truth m, I, d, Fc, c | encoders | m [kg] | I [kg m²] | d [m] | Fc [N m] | "
            "c [N m s/rad] | case II RMSE identified / exact [m] | pass |",
            "|---|---|---|---|---|---|---|---|---|"]
+    loads: list[float] = []
     for i, truth in enumerate(TRUTHS):
         for label, enc in (("exact", EXACT_ENCODERS), ("counts + noise", [])):
             log = tmp / f"demo-{i}-{len(enc)}.mcap"
+            loads.append(os.getloadavg()[0])
             demo = hil("demo", "--case", "identify", *REAL, *truth_sets(truth), *enc,
                        "--log", str(log), tries=3)
+            loads.append(os.getloadavg()[0])
             ident = hil_identify(log)
             est = {k: v["value"] for k, v in ident["params"].items()}
             fc = friction_truth(demo["parameters"], truth["mass"])
@@ -199,7 +205,8 @@ def identification_acceptance(tmp: Path) -> list[str]:
                 f"{r_found:.5f} / {r_exact:.5f} ({100 * (r_found / r_exact - 1):+.1f} %) | "
                 f"{'yes' if ok else 'NO'} |"
             )
-    out.append("")
+    out += ["", f"Load average (1 min) around the demo runs: {min(loads):.2f} to {max(loads):.2f} "
+            f"on {os.cpu_count()} cores.", ""]
     return out
 
 
@@ -217,7 +224,7 @@ def main() -> int:
         for model in ("dynamic", "kinematic"):
             png = IMG / f"{case}-{model}.png"
             args = ["sim", "--case", case, "--model", model, "--plot", str(png.relative_to(ROOT))]
-            res = hil(*args)
+            res = hil(*args, "--overwrite")  # the figures are this page's own outputs
             p = res["parameters"]
             out += [
                 f"## {p['description']} — {model} controller",
