@@ -7,55 +7,14 @@ from typing import NamedTuple
 
 import can
 
+from .. import tables
 from ..wire import expect, frame
 from .ids import COB_EMCY
 
 # EMCY error codes (CiA 301 classes and the codes drives commonly send).
 EMCY_SYNC_TIMEOUT = 0x8100  # "communication", as CANopenNode reports a SYNC timeout
 EMCY_OVERSPEED = 0x8400
-EMCY_CODES: dict[int, str] = {
-    0x0000: "error reset or no error",
-    0x1000: "generic error",
-    0x2000: "current",
-    0x2100: "current, device input side",
-    0x2200: "current inside the device",
-    0x2300: "current, device output side",
-    0x3000: "voltage",
-    0x3100: "mains voltage",
-    0x3200: "voltage inside the device",
-    0x3210: "DC link over-voltage",
-    0x3220: "DC link under-voltage",
-    0x3300: "output voltage",
-    0x4000: "temperature",
-    0x4100: "ambient temperature",
-    0x4200: "device temperature",
-    0x4210: "excess temperature device",
-    0x4310: "excess temperature drive",
-    0x5000: "device hardware",
-    0x6000: "device software",
-    0x6100: "internal software",
-    0x6200: "user software",
-    0x6300: "data set",
-    0x7000: "additional modules",
-    0x7300: "sensor",
-    0x8000: "monitoring",
-    0x8100: "communication (SYNC timeout)",
-    0x8110: "CAN overrun (objects lost)",
-    0x8120: "CAN in error passive mode",
-    0x8130: "life guard error or heartbeat error",
-    0x8140: "recovered from bus off",
-    0x8150: "CAN-ID collision",
-    0x8200: "protocol error",
-    0x8210: "PDO not processed due to length error",
-    0x8220: "PDO length exceeded",
-    0x8240: "unexpected SYNC data length",
-    0x8250: "RPDO timeout",
-    0x8400: "velocity speed controller (overspeed)",
-    0x8611: "following error",
-    0x9000: "external error",
-    0xF000: "additional functions",
-    0xFF00: "device specific",
-}
+EMCY_CODES = tables.load("drivers.canopen", "emcy.yaml")["emcy_code"]
 
 # Error register 0x1001 bits.
 ERR_GENERIC = 0x01
@@ -96,6 +55,8 @@ def error_register_for(code: int) -> int:
     elif top == 0xF:
         bits |= ERR_MANUFACTURER
     return bits
+
+
 EMCY_LAYOUT = Struct("<HB5s")
 
 
@@ -124,3 +85,9 @@ def decode_emcy(data: bytes | bytearray) -> Emcy:
 def emcy_frame(node_id: int, code: int, register: int, manufacturer: bytes = b"",
                timestamp: float = 0.0) -> can.Message:
     return frame(COB_EMCY + node_id, encode_emcy(code, register, manufacturer), timestamp)
+
+
+__all__ = ["EMCY_CODES", "EMCY_LAYOUT", "EMCY_OVERSPEED", "EMCY_SYNC_TIMEOUT", "ERR_COMMUNICATION",
+           "ERR_CURRENT", "ERR_GENERIC", "ERR_MANUFACTURER", "ERR_PROFILE", "ERR_TEMPERATURE",
+           "ERR_VOLTAGE", "Emcy", "decode_emcy", "emcy_frame", "emcy_text", "encode_emcy",
+           "error_register_for"]

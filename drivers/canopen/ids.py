@@ -40,3 +40,8 @@ def canopen_ids(node_id: int, bus_wide: bool = True) -> dict[int, str]:
 def check_node_id(node_id: int) -> None:
     if not (isinstance(node_id, int) and NODE_ID_MIN <= node_id <= NODE_ID_MAX):
         raise ValueError(f"CANopen node id must be {NODE_ID_MIN}..{NODE_ID_MAX}, got {node_id!r}")
+
+
+__all__ = ["CANOPEN_BUS_IDS", "CANOPEN_NODE_CODES", "COB_EMCY", "COB_HEARTBEAT", "COB_NMT",
+           "COB_RPDO", "COB_SDO_REQUEST", "COB_SDO_RESPONSE", "COB_SYNC", "COB_TPDO", "NODE_ID_MAX",
+           "NODE_ID_MIN", "canopen_ids", "check_node_id"]

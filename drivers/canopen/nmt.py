@@ -6,25 +6,31 @@ from struct import Struct
 
 import can
 
+from .. import tables
+from ..tables import code
 from ..wire import expect, frame
 from .ids import COB_HEARTBEAT, COB_NMT
 
-NMT_START = 0x01
-NMT_STOP = 0x02
-NMT_PRE_OPERATIONAL = 0x80
-NMT_RESET_NODE = 0x81
-NMT_RESET_COMMUNICATION = 0x82
+_NMT = tables.load("drivers.canopen", "nmt.yaml")
+# Node-control commands (byte 0 of an NMT frame) by name.
+NMT_COMMAND_NAMES = _NMT["command"]
+NMT_START = code(NMT_COMMAND_NAMES, "start remote node")
+NMT_STOP = code(NMT_COMMAND_NAMES, "stop remote node")
+NMT_PRE_OPERATIONAL = code(NMT_COMMAND_NAMES, "enter pre-operational")
+NMT_RESET_NODE = code(NMT_COMMAND_NAMES, "reset node")
+NMT_RESET_COMMUNICATION = code(NMT_COMMAND_NAMES, "reset communication")
 
-# Heartbeat states (byte 0; bit 7 is the node-guarding toggle and is masked off).
-NMT_BOOTUP = 0x00
-NMT_STOPPED = 0x04
-NMT_OPERATIONAL = 0x05
-NMT_PRE_OPERATIONAL_STATE = 0x7F
-NMT_STATE_NAMES: dict[int, str] = {
-    NMT_BOOTUP: "INITIALISING",  # the boot-up message
-    NMT_STOPPED: "STOPPED",
-    NMT_OPERATIONAL: "OPERATIONAL",
-    NMT_PRE_OPERATIONAL_STATE: "PRE-OPERATIONAL",
+# Heartbeat states (byte 0; bit 7 is the node-guarding toggle and is masked off) by name.
+NMT_STATE_NAMES = _NMT["state"]
+NMT_BOOTUP = code(NMT_STATE_NAMES, "INITIALISING")  # the boot-up message
+NMT_STOPPED = code(NMT_STATE_NAMES, "STOPPED")
+NMT_OPERATIONAL = code(NMT_STATE_NAMES, "OPERATIONAL")
+NMT_PRE_OPERATIONAL_STATE = code(NMT_STATE_NAMES, "PRE-OPERATIONAL")
+# The state a node enters on each node-control command but the resets (which boot it anew).
+NMT_COMMAND_STATES: dict[int, int] = {
+    NMT_START: NMT_OPERATIONAL,
+    NMT_STOP: NMT_STOPPED,
+    NMT_PRE_OPERATIONAL: NMT_PRE_OPERATIONAL_STATE,
 }
 
 
@@ -37,9 +43,9 @@ def encode_nmt(command: int, node_id: int) -> bytes:
 
 
 def decode_nmt(data: bytes | bytearray) -> tuple[int, int]:
+    """(command specifier, node id) of an NMT node-control frame."""
     expect(data, 2, "NMT")
-    command, node = NMT_LAYOUT.unpack(data)
-    return command, node
+    return NMT_LAYOUT.unpack(data)
 
 
 def encode_heartbeat(state: int) -> bytes:
@@ -58,3 +64,10 @@ def nmt_frame(command: int, node_id: int) -> can.Message:
 
 def heartbeat_frame(node_id: int, state: int, timestamp: float = 0.0) -> can.Message:
     return frame(COB_HEARTBEAT + node_id, encode_heartbeat(state), timestamp)
+
+
+__all__ = ["NMT_BOOTUP", "NMT_COMMAND_NAMES", "NMT_COMMAND_STATES", "NMT_LAYOUT", "NMT_OPERATIONAL",
+           "NMT_PRE_OPERATIONAL", "NMT_PRE_OPERATIONAL_STATE", "NMT_RESET_COMMUNICATION",
+           "NMT_RESET_NODE", "NMT_START", "NMT_STATE_NAMES", "NMT_STOP", "NMT_STOPPED",
+           "decode_heartbeat", "decode_nmt", "encode_heartbeat", "encode_nmt", "heartbeat_frame",
+           "nmt_frame"]

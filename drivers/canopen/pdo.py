@@ -25,6 +25,8 @@ def pdo_cob_id(kind: str, number: int, node_id: int) -> int:
 
 @dataclass(frozen=True)
 class PdoEntry:
+    """One object a PDO maps: its index, sub-index and length in bits."""
+
     index: int
     subindex: int
     bits: int
@@ -68,3 +70,7 @@ class PdoLayout:
     def __repr__(self) -> str:
         inner = ", ".join(f"0x{e.index:04X}:{e.subindex:02X}/{e.bits}" for e in self.entries)
         return f"PdoLayout({inner})"
+
+
+__all__ = ["PDO_EVENT_DRIVEN", "PDO_INVALID", "PDO_MAX_ENTRIES", "PDO_NO_RTR", "PDO_SYNC_EVERY",
+           "PdoEntry", "PdoLayout", "pdo_cob_id"]

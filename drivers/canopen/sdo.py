@@ -10,6 +10,7 @@ from struct import Struct
 
 import can
 
+from .. import tables
 from ..wire import expect, frame
 from .ids import COB_SDO_REQUEST, COB_SDO_RESPONSE
 
@@ -28,43 +29,15 @@ SDO_ABORT_VALUE_RANGE = 0x06090030
 SDO_ABORT_VALUE_HIGH = 0x06090031
 SDO_ABORT_VALUE_LOW = 0x06090032
 SDO_ABORT_GENERAL = 0x08000000
+SDO_ABORT_STORE = 0x08000020  # data cannot be transferred or stored to the application
 SDO_ABORT_DEVICE_STATE = 0x08000022
-SDO_ABORT_TEXTS: dict[int, str] = {
-    0x05030000: "toggle bit not alternated",
-    0x05040000: "SDO protocol timed out",
-    0x05040001: "client/server command specifier not valid or unknown",
-    0x05040005: "out of memory",
-    0x06010000: "unsupported access to an object",
-    0x06010001: "attempt to read a write only object",
-    0x06010002: "attempt to write a read only object",
-    0x06020000: "object does not exist in the object dictionary",
-    0x06040041: "object cannot be mapped to the PDO",
-    0x06040042: "the number and length of the objects to be mapped would exceed PDO length",
-    0x06040043: "general parameter incompatibility",
-    0x06040047: "general internal incompatibility in the device",
-    0x06060000: "access failed due to a hardware error",
-    0x06070010: "data type does not match, length of service parameter does not match",
-    0x06070012: "data type does not match, length of service parameter too high",
-    0x06070013: "data type does not match, length of service parameter too low",
-    0x06090011: "sub-index does not exist",
-    0x06090030: "value range of parameter exceeded",
-    0x06090031: "value of parameter written too high",
-    0x06090032: "value of parameter written too low",
-    0x06090036: "maximum value is less than minimum value",
-    0x060A0023: "resource not available: SDO connection",
-    0x08000000: "general error",
-    0x08000020: "data cannot be transferred or stored to the application",
-    0x08000021: "data cannot be transferred or stored to the application because of local "
-    "control",
-    0x08000022: "data cannot be transferred or stored to the application because of the "
-    "present device state",
-    0x08000023: "object dictionary dynamic generation fails or no object dictionary present",
-    0x08000024: "no data available",
-}
+SDO_ABORT_TEXTS = tables.load("drivers.canopen", "sdo.yaml")["abort_code"]
 
 
 def sdo_abort_text(code: int) -> str:
     return SDO_ABORT_TEXTS.get(code, "unknown abort code")
+
+
 SDO_LAYOUT = Struct("<BHB4s")
 SDO_ABORT_LAYOUT = Struct("<BHBI")
 FORMATS = {"b": Struct("<b"), "B": Struct("<B"), "h": Struct("<h"), "H": Struct("<H"),
@@ -85,13 +58,18 @@ SDO_SCS_UPLOAD = 2
 SDO_SCS_DOWNLOAD = 3
 
 
-def encode_sdo_download(index: int, subindex: int, payload: bytes) -> bytes:
-    """Expedited initiate-download request (1-4 bytes, size indicated): 0x2F/0x2B/0x27/0x23."""
+def _expedited(specifier: int, index: int, subindex: int, payload: bytes) -> bytes:
+    """An expedited initiate frame of 1-4 bytes, size indicated (the unused count in bits 3-2)."""
     n = len(payload)
     if not 1 <= n <= 4:
         raise ValueError(f"expedited SDO carries 1..4 bytes, got {n}")
-    command = (SDO_CCS_DOWNLOAD << 5) | ((4 - n) << 2) | 0x03
+    command = (specifier << 5) | ((4 - n) << 2) | 0x03
     return SDO_LAYOUT.pack(command, index, subindex, payload.ljust(4, b"\x00"))
+
+
+def encode_sdo_download(index: int, subindex: int, payload: bytes) -> bytes:
+    """Expedited initiate-download request: 0x2F/0x2B/0x27/0x23 for 1-4 bytes."""
+    return _expedited(SDO_CCS_DOWNLOAD, index, subindex, payload)
 
 
 def encode_sdo_upload_request(index: int, subindex: int) -> bytes:
@@ -103,12 +81,8 @@ def encode_sdo_download_response(index: int, subindex: int) -> bytes:
 
 
 def encode_sdo_upload_response(index: int, subindex: int, payload: bytes) -> bytes:
-    """Expedited initiate-upload response (1-4 bytes, size indicated): 0x4F/0x4B/0x47/0x43."""
-    n = len(payload)
-    if not 1 <= n <= 4:
-        raise ValueError(f"expedited SDO carries 1..4 bytes, got {n}")
-    command = (SDO_SCS_UPLOAD << 5) | ((4 - n) << 2) | 0x03
-    return SDO_LAYOUT.pack(command, index, subindex, payload.ljust(4, b"\x00"))
+    """Expedited initiate-upload response: 0x4F/0x4B/0x47/0x43 for 1-4 bytes."""
+    return _expedited(SDO_SCS_UPLOAD, index, subindex, payload)
 
 
 def encode_sdo_abort(index: int, subindex: int, code: int) -> bytes:
@@ -274,3 +248,18 @@ class SdoServer:
             return encode_sdo_abort(index, sub, SDO_ABORT_LENGTH)
         code = self.write(index, sub, got, True, now)
         return reply if code is None else encode_sdo_abort(index, sub, code)
+
+
+__all__ = ["FORMATS", "SDO_ABORT_COMMAND", "SDO_ABORT_DEVICE_STATE", "SDO_ABORT_GENERAL",
+           "SDO_ABORT_LAYOUT", "SDO_ABORT_LENGTH", "SDO_ABORT_NOT_MAPPABLE", "SDO_ABORT_NO_OBJECT",
+           "SDO_ABORT_NO_SUBINDEX", "SDO_ABORT_PDO_LENGTH", "SDO_ABORT_READ_ONLY",
+           "SDO_ABORT_STORE", "SDO_ABORT_TEXTS", "SDO_ABORT_TIMEOUT", "SDO_ABORT_TOGGLE",
+           "SDO_ABORT_UNSUPPORTED_ACCESS", "SDO_ABORT_VALUE_HIGH", "SDO_ABORT_VALUE_LOW",
+           "SDO_ABORT_VALUE_RANGE", "SDO_ABORT_WRITE_ONLY", "SDO_CCS_DOWNLOAD",
+           "SDO_CCS_DOWNLOAD_SEGMENT", "SDO_CCS_UPLOAD", "SDO_CCS_UPLOAD_SEGMENT", "SDO_CS_ABORT",
+           "SDO_LAYOUT", "SDO_SCS_DOWNLOAD", "SDO_SCS_DOWNLOAD_SEGMENT", "SDO_SCS_UPLOAD",
+           "SDO_SCS_UPLOAD_SEGMENT", "Sdo", "SdoRead", "SdoServer", "SdoWrite", "decode_sdo",
+           "decode_value", "encode_sdo_abort", "encode_sdo_download",
+           "encode_sdo_download_response", "encode_sdo_upload_request",
+           "encode_sdo_upload_response", "encode_value", "saturate", "sdo_abort_text", "sdo_frame",
+           "wrap_int32"]

@@ -15,3 +15,6 @@ def sync_frame(counter: int | None = None, timestamp: float = 0.0) -> can.Messag
     """
     data = b"" if counter is None else bytes((counter & 0xFF,))
     return frame(COB_SYNC, data, timestamp)
+
+
+__all__ = ["sync_frame"]

@@ -11,20 +11,24 @@ Kollmorgen) quote them, the ``canopen`` package (State402, SdoClient, PdoMap) an
 (CO_PDO.c: mapping and COB-ID write rules; CO_SYNC.c: SYNC timeout EMCY 0x8100).
 
 Layers: the communication profile is :mod:`drivers.canopen` (CiA 301: the id table, NMT and
-heartbeat, SYNC, EMCY, the SDO and PDO codecs); the device profile builds on it here:
+heartbeat, SYNC, EMCY, the SDO and PDO codecs, both SDO ends); the device profile builds on it
+here:
 
-* ``profile``: controlword values (``CW_*``), statusword states (:func:`statusword_state`),
-  modes, the 0x6000 objects, :class:`Cia402Scaling` (drive units <-> motor turns, turns/s,
-  N m) and the PDO layouts the bridge maps (:class:`~drivers.canopen.pdo.PdoLayout`);
+* ``profile``: controlword values (``CW_*``) and the device control they give
+  (:data:`DEVICE_CONTROL`), statusword states (:func:`statusword_state`), modes, the 0x6000
+  objects (their names in ``profile.yaml``), :class:`Cia402Scaling` (drive units <-> motor
+  turns, turns/s, N m) and the PDO layouts the bridge maps
+  (:class:`~drivers.canopen.pdo.PdoLayout`);
 * ``host``: :class:`Cia402Host` (a :class:`~drivers.base.DriverHost` with the optional
-  bring-up methods ``poll`` / ``arming_done`` / ``arm_error``; its SDO client);
+  bring-up methods ``poll`` / ``arming_done`` / ``arm_error``; its SDOs go through
+  :class:`~drivers.canopen.sdo_client.SdoClient`);
 * ``device``: :class:`Cia402Device` (a :class:`~drivers.base.DriverDevice`: SDO server, NMT
   slave, PDOs, the 402 state machine) over the object dictionary (``od``) of
   ``drivers/cia402/hil_cia402.eds``, which sits beside it;
 * ``kind``: the registry's ``cia402`` kind (:mod:`drivers.registry`).
 
-Every public name of these modules and of :mod:`drivers.canopen` is importable from
-``drivers.cia402`` too, as before the split.
+Every public name of these modules and of :mod:`drivers.canopen` (each module's ``__all__``)
+is importable from ``drivers.cia402`` too, as before the split.
 
 SYNC: the bus has exactly one SYNC producer. Neither the host nor the device sends SYNC: the
 bridge calls :func:`sync_frame` once per control cycle for the whole bus (all CiA 402 nodes),
@@ -40,354 +44,32 @@ and the 402 state machine itself (``canopen``'s LocalNode has no PDO side).
 
 from __future__ import annotations
 
-from ..canopen.emcy import (
-    EMCY_CODES,
-    EMCY_LAYOUT,
-    EMCY_OVERSPEED,
-    EMCY_SYNC_TIMEOUT,
-    ERR_COMMUNICATION,
-    ERR_CURRENT,
-    ERR_GENERIC,
-    ERR_MANUFACTURER,
-    ERR_PROFILE,
-    ERR_TEMPERATURE,
-    ERR_VOLTAGE,
-    Emcy,
-    decode_emcy,
-    emcy_frame,
-    emcy_text,
-    encode_emcy,
-    error_register_for,
-)
-from ..canopen.ids import (
-    CANOPEN_BUS_IDS,
-    CANOPEN_NODE_CODES,
-    COB_EMCY,
-    COB_HEARTBEAT,
-    COB_NMT,
-    COB_RPDO,
-    COB_SDO_REQUEST,
-    COB_SDO_RESPONSE,
-    COB_SYNC,
-    COB_TPDO,
-    NODE_ID_MAX,
-    NODE_ID_MIN,
-    canopen_ids,
-    check_node_id,
-)
-from ..canopen.nmt import (
-    NMT_BOOTUP,
-    NMT_LAYOUT,
-    NMT_OPERATIONAL,
-    NMT_PRE_OPERATIONAL,
-    NMT_PRE_OPERATIONAL_STATE,
-    NMT_RESET_COMMUNICATION,
-    NMT_RESET_NODE,
-    NMT_START,
-    NMT_STATE_NAMES,
-    NMT_STOP,
-    NMT_STOPPED,
-    decode_heartbeat,
-    decode_nmt,
-    encode_heartbeat,
-    encode_nmt,
-    heartbeat_frame,
-    nmt_frame,
-)
-from ..canopen.objects import (
-    OD_COB_ID_SYNC,
-    OD_CYCLE_PERIOD,
-    OD_DEVICE_TYPE,
-    OD_ERROR_REGISTER,
-    OD_HEARTBEAT_TIME,
-    OD_RPDO_COMM,
-    OD_RPDO_MAP,
-    OD_TPDO_COMM,
-    OD_TPDO_MAP,
-)
-from ..canopen.pdo import (
-    PDO_EVENT_DRIVEN,
-    PDO_INVALID,
-    PDO_MAX_ENTRIES,
-    PDO_NO_RTR,
-    PDO_SYNC_EVERY,
-    PdoEntry,
-    PdoLayout,
-    pdo_cob_id,
-)
-from ..canopen.sdo import (
-    FORMATS,
-    SDO_ABORT_COMMAND,
-    SDO_ABORT_DEVICE_STATE,
-    SDO_ABORT_GENERAL,
-    SDO_ABORT_LAYOUT,
-    SDO_ABORT_LENGTH,
-    SDO_ABORT_NO_OBJECT,
-    SDO_ABORT_NO_SUBINDEX,
-    SDO_ABORT_NOT_MAPPABLE,
-    SDO_ABORT_PDO_LENGTH,
-    SDO_ABORT_READ_ONLY,
-    SDO_ABORT_TEXTS,
-    SDO_ABORT_TIMEOUT,
-    SDO_ABORT_TOGGLE,
-    SDO_ABORT_UNSUPPORTED_ACCESS,
-    SDO_ABORT_VALUE_HIGH,
-    SDO_ABORT_VALUE_LOW,
-    SDO_ABORT_VALUE_RANGE,
-    SDO_ABORT_WRITE_ONLY,
-    SDO_CCS_DOWNLOAD,
-    SDO_CCS_DOWNLOAD_SEGMENT,
-    SDO_CCS_UPLOAD,
-    SDO_CCS_UPLOAD_SEGMENT,
-    SDO_CS_ABORT,
-    SDO_LAYOUT,
-    SDO_SCS_DOWNLOAD,
-    SDO_SCS_DOWNLOAD_SEGMENT,
-    SDO_SCS_UPLOAD,
-    SDO_SCS_UPLOAD_SEGMENT,
-    Sdo,
-    decode_sdo,
-    decode_value,
-    encode_sdo_abort,
-    encode_sdo_download,
-    encode_sdo_download_response,
-    encode_sdo_upload_request,
-    encode_sdo_upload_response,
-    encode_value,
-    saturate,
-    sdo_abort_text,
-    sdo_frame,
-    wrap_int32,
-)
-from ..canopen.sync import (
-    sync_frame,
-)
+from .. import canopen
+from ..canopen.emcy import *
+from ..canopen.ids import *
+from ..canopen.nmt import *
+from ..canopen.objects import *
+from ..canopen.pdo import *
+from ..canopen.sdo import *
+from ..canopen.sdo_client import *
+from ..canopen.sync import *
 from ..wire import CodecError
-from .device import (
-    EMCY_DEFAULT_INJECTED,
-    Cia402Device,
-)
-from .host import (
-    MODES,
-    Cia402Host,
-)
-from .od import (
-    EDS_PATH,
-    Obj,
-    load_object_dictionary,
-)
-from .profile import (
-    CW_DISABLE_VOLTAGE,
-    CW_ENABLE_OPERATION,
-    CW_FAULT_RESET,
-    CW_QUICK_STOP,
-    CW_SHUTDOWN,
-    CW_SWITCH_ON,
-    FAULT,
-    FAULT_REACTION_ACTIVE,
-    MODE_CST,
-    MODE_CSV,
-    MODE_NAMES,
-    MODE_NONE,
-    MODE_SUPPORT_BITS,
-    NOT_READY_TO_SWITCH_ON,
-    OBJECT_NAMES,
-    OD_CONTROLWORD,
-    OD_ERROR_CODE,
-    OD_INTERPOLATION_PERIOD,
-    OD_MAX_TORQUE,
-    OD_MODES,
-    OD_MODES_DISPLAY,
-    OD_POSITION_ACTUAL,
-    OD_QUICK_STOP_OPTION,
-    OD_RATED_TORQUE,
-    OD_STATUSWORD,
-    OD_SUPPORTED_MODES,
-    OD_TARGET_TORQUE,
-    OD_TARGET_VELOCITY,
-    OD_TORQUE_ACTUAL,
-    OD_VELOCITY_ACTUAL,
-    OPERATION_ENABLED,
-    QUICK_STOP_ACTIVE,
-    READY_TO_SWITCH_ON,
-    RPDO1_TORQUE,
-    RPDO1_VELOCITY,
-    STATUSWORD_BITS,
-    STATUSWORD_STATES,
-    SW_REMOTE,
-    SW_VOLTAGE_ENABLED,
-    SWITCH_ON_DISABLED,
-    SWITCHED_ON,
-    TPDO1_STATUS_POSITION,
-    TPDO2_VELOCITY_TORQUE,
-    Cia402Scaling,
-    interpolation_period,
-    object_name,
-    statusword_state,
-)
+from . import device, host, od, profile
+from .device import *
+from .host import *
+from .od import *
+from .profile import *
 
-__all__ = [
-    "CANOPEN_BUS_IDS",
-    "CANOPEN_NODE_CODES",
-    "COB_EMCY",
-    "COB_HEARTBEAT",
-    "COB_NMT",
-    "COB_RPDO",
-    "COB_SDO_REQUEST",
-    "COB_SDO_RESPONSE",
-    "COB_SYNC",
-    "COB_TPDO",
-    "CW_DISABLE_VOLTAGE",
-    "CW_ENABLE_OPERATION",
-    "CW_FAULT_RESET",
-    "CW_QUICK_STOP",
-    "CW_SHUTDOWN",
-    "CW_SWITCH_ON",
-    "EDS_PATH",
-    "EMCY_CODES",
-    "EMCY_DEFAULT_INJECTED",
-    "EMCY_LAYOUT",
-    "EMCY_OVERSPEED",
-    "EMCY_SYNC_TIMEOUT",
-    "ERR_COMMUNICATION",
-    "ERR_CURRENT",
-    "ERR_GENERIC",
-    "ERR_MANUFACTURER",
-    "ERR_PROFILE",
-    "ERR_TEMPERATURE",
-    "ERR_VOLTAGE",
-    "FAULT",
-    "FAULT_REACTION_ACTIVE",
-    "FORMATS",
-    "MODES",
-    "MODE_CST",
-    "MODE_CSV",
-    "MODE_NAMES",
-    "MODE_NONE",
-    "MODE_SUPPORT_BITS",
-    "NMT_BOOTUP",
-    "NMT_LAYOUT",
-    "NMT_OPERATIONAL",
-    "NMT_PRE_OPERATIONAL",
-    "NMT_PRE_OPERATIONAL_STATE",
-    "NMT_RESET_COMMUNICATION",
-    "NMT_RESET_NODE",
-    "NMT_START",
-    "NMT_STATE_NAMES",
-    "NMT_STOP",
-    "NMT_STOPPED",
-    "NODE_ID_MAX",
-    "NODE_ID_MIN",
-    "NOT_READY_TO_SWITCH_ON",
-    "OBJECT_NAMES",
-    "OD_COB_ID_SYNC",
-    "OD_CONTROLWORD",
-    "OD_CYCLE_PERIOD",
-    "OD_DEVICE_TYPE",
-    "OD_ERROR_CODE",
-    "OD_ERROR_REGISTER",
-    "OD_HEARTBEAT_TIME",
-    "OD_INTERPOLATION_PERIOD",
-    "OD_MAX_TORQUE",
-    "OD_MODES",
-    "OD_MODES_DISPLAY",
-    "OD_POSITION_ACTUAL",
-    "OD_QUICK_STOP_OPTION",
-    "OD_RATED_TORQUE",
-    "OD_RPDO_COMM",
-    "OD_RPDO_MAP",
-    "OD_STATUSWORD",
-    "OD_SUPPORTED_MODES",
-    "OD_TARGET_TORQUE",
-    "OD_TARGET_VELOCITY",
-    "OD_TORQUE_ACTUAL",
-    "OD_TPDO_COMM",
-    "OD_TPDO_MAP",
-    "OD_VELOCITY_ACTUAL",
-    "OPERATION_ENABLED",
-    "PDO_EVENT_DRIVEN",
-    "PDO_INVALID",
-    "PDO_MAX_ENTRIES",
-    "PDO_NO_RTR",
-    "PDO_SYNC_EVERY",
-    "QUICK_STOP_ACTIVE",
-    "READY_TO_SWITCH_ON",
-    "RPDO1_TORQUE",
-    "RPDO1_VELOCITY",
-    "SDO_ABORT_COMMAND",
-    "SDO_ABORT_DEVICE_STATE",
-    "SDO_ABORT_GENERAL",
-    "SDO_ABORT_LAYOUT",
-    "SDO_ABORT_LENGTH",
-    "SDO_ABORT_NOT_MAPPABLE",
-    "SDO_ABORT_NO_OBJECT",
-    "SDO_ABORT_NO_SUBINDEX",
-    "SDO_ABORT_PDO_LENGTH",
-    "SDO_ABORT_READ_ONLY",
-    "SDO_ABORT_TEXTS",
-    "SDO_ABORT_TIMEOUT",
-    "SDO_ABORT_TOGGLE",
-    "SDO_ABORT_UNSUPPORTED_ACCESS",
-    "SDO_ABORT_VALUE_HIGH",
-    "SDO_ABORT_VALUE_LOW",
-    "SDO_ABORT_VALUE_RANGE",
-    "SDO_ABORT_WRITE_ONLY",
-    "SDO_CCS_DOWNLOAD",
-    "SDO_CCS_DOWNLOAD_SEGMENT",
-    "SDO_CCS_UPLOAD",
-    "SDO_CCS_UPLOAD_SEGMENT",
-    "SDO_CS_ABORT",
-    "SDO_LAYOUT",
-    "SDO_SCS_DOWNLOAD",
-    "SDO_SCS_DOWNLOAD_SEGMENT",
-    "SDO_SCS_UPLOAD",
-    "SDO_SCS_UPLOAD_SEGMENT",
-    "STATUSWORD_BITS",
-    "STATUSWORD_STATES",
-    "SWITCHED_ON",
-    "SWITCH_ON_DISABLED",
-    "SW_REMOTE",
-    "SW_VOLTAGE_ENABLED",
-    "TPDO1_STATUS_POSITION",
-    "TPDO2_VELOCITY_TORQUE",
-    "Cia402Device",
-    "Cia402Host",
-    "Cia402Scaling",
-    "CodecError",
-    "Emcy",
-    "Obj",
-    "PdoEntry",
-    "PdoLayout",
-    "Sdo",
-    "canopen_ids",
-    "check_node_id",
-    "decode_emcy",
-    "decode_heartbeat",
-    "decode_nmt",
-    "decode_sdo",
-    "decode_value",
-    "emcy_frame",
-    "emcy_text",
-    "encode_emcy",
-    "encode_heartbeat",
-    "encode_nmt",
-    "encode_sdo_abort",
-    "encode_sdo_download",
-    "encode_sdo_download_response",
-    "encode_sdo_upload_request",
-    "encode_sdo_upload_response",
-    "encode_value",
-    "error_register_for",
-    "heartbeat_frame",
-    "interpolation_period",
-    "load_object_dictionary",
-    "nmt_frame",
-    "object_name",
-    "pdo_cob_id",
-    "saturate",
-    "sdo_abort_text",
-    "sdo_frame",
-    "statusword_state",
-    "sync_frame",
-    "wrap_int32",
-]
+__all__ = ["CodecError"]
+__all__ += canopen.emcy.__all__
+__all__ += canopen.ids.__all__
+__all__ += canopen.nmt.__all__
+__all__ += canopen.objects.__all__
+__all__ += canopen.pdo.__all__
+__all__ += canopen.sdo.__all__
+__all__ += canopen.sdo_client.__all__
+__all__ += canopen.sync.__all__
+__all__ += device.__all__
+__all__ += host.__all__
+__all__ += od.__all__
+__all__ += profile.__all__

@@ -18,27 +18,28 @@ from ..canopen.emcy import EMCY_OVERSPEED, EMCY_SYNC_TIMEOUT, emcy_frame, error_
 from ..canopen.ids import COB_NMT, COB_RPDO, COB_SDO_REQUEST, check_node_id
 from ..canopen.nmt import (
     NMT_BOOTUP,
+    NMT_COMMAND_STATES,
     NMT_OPERATIONAL,
-    NMT_PRE_OPERATIONAL,
     NMT_PRE_OPERATIONAL_STATE,
     NMT_RESET_COMMUNICATION,
     NMT_RESET_NODE,
-    NMT_START,
     NMT_STATE_NAMES,
-    NMT_STOP,
-    NMT_STOPPED,
     decode_nmt,
     heartbeat_frame,
 )
 from ..canopen.objects import (
     OD_COB_ID_SYNC,
     OD_CYCLE_PERIOD,
+    OD_ERROR_HISTORY,
     OD_ERROR_REGISTER,
     OD_HEARTBEAT_TIME,
-    OD_RPDO_COMM,
-    OD_RPDO_MAP,
-    OD_TPDO_COMM,
-    OD_TPDO_MAP,
+    OD_RESTORE,
+    OD_STORE,
+    RESTORE_SIGNATURE,
+    STORE_SIGNATURE,
+    PdoParameter,
+    pdo_parameter,
+    pdo_parameters,
 )
 from ..canopen.pdo import PDO_EVENT_DRIVEN, PDO_INVALID, PDO_MAX_ENTRIES, PdoEntry, PdoLayout
 from ..canopen.sdo import (
@@ -49,6 +50,7 @@ from ..canopen.sdo import (
     SDO_ABORT_NOT_MAPPABLE,
     SDO_ABORT_PDO_LENGTH,
     SDO_ABORT_READ_ONLY,
+    SDO_ABORT_STORE,
     SDO_ABORT_UNSUPPORTED_ACCESS,
     SDO_ABORT_VALUE_HIGH,
     SDO_ABORT_VALUE_LOW,
@@ -66,6 +68,7 @@ from .host import Cia402Host
 from .od import EDS_PATH, Obj, load_object_dictionary
 from .profile import (
     CW_FAULT_RESET,
+    DEVICE_CONTROL,
     FAULT,
     FAULT_REACTION_ACTIVE,
     MODE_CST,
@@ -90,23 +93,16 @@ from .profile import (
     OD_VELOCITY_ACTUAL,
     OPERATION_ENABLED,
     QUICK_STOP_ACTIVE,
-    READY_TO_SWITCH_ON,
     STATUSWORD_BITS,
     SW_REMOTE,
     SWITCH_ON_DISABLED,
-    SWITCHED_ON,
     Cia402Scaling,
+    controlword_command,
 )
 
-# CiA 301 store and restore (0x1010 / 0x1011 sub 1): the ASCII signatures "save" and "load".
-OD_ERROR_HISTORY = 0x1003
-OD_STORE = 0x1010
-OD_RESTORE = 0x1011
-STORE_SIGNATURE = 0x65766173
-RESTORE_SIGNATURE = 0x64616F6C
-SDO_ABORT_STORE = 0x08000020  # data cannot be transferred or stored to the application
 # Live values, commands and the storage commands themselves are not parameters to store.
-_NOT_STORED = frozenset({0x1003, 0x1010, 0x1011, 0x6040, 0x6060, 0x6071, 0x60FF})
+_NOT_STORED = frozenset({OD_ERROR_HISTORY, OD_STORE, OD_RESTORE, OD_CONTROLWORD, OD_MODES,
+                         OD_TARGET_TORQUE, OD_TARGET_VELOCITY})
 EMCY_DEFAULT_INJECTED = 0x2310  # continuous over-current: the fault injector's default
 
 
@@ -356,44 +352,16 @@ class Cia402Device:
             return
         if state in (FAULT_REACTION_ACTIVE, NOT_READY_TO_SWITCH_ON):
             return
-        disable_voltage = not cw & 0x02
-        quick_stop = cw & 0x06 == 0x02
-        shutdown = cw & 0x07 == 0x06
-        switch_on = cw & 0x0F == 0x07
-        enable = cw & 0x0F == 0x0F
-        if not enable:
+        command = controlword_command(cw)
+        if command != "enable operation":
             self._qs_latched = False
-        if state == SWITCH_ON_DISABLED:
-            if shutdown:
-                self.state = READY_TO_SWITCH_ON
-        elif state == READY_TO_SWITCH_ON:
-            if disable_voltage or quick_stop:
-                self.state = SWITCH_ON_DISABLED
-            elif switch_on:
-                self.state = SWITCHED_ON
-            elif enable:
-                self.state = OPERATION_ENABLED  # transitions 3 + 4
-        elif state == SWITCHED_ON:
-            if disable_voltage or quick_stop:
-                self.state = SWITCH_ON_DISABLED
-            elif shutdown:
-                self.state = READY_TO_SWITCH_ON
-            elif enable:
-                self.state = OPERATION_ENABLED
-        elif state == OPERATION_ENABLED:
-            if disable_voltage:
-                self.state = SWITCH_ON_DISABLED
-            elif quick_stop:
-                self._quick_stop(latched=False)
-            elif shutdown:
-                self.state = READY_TO_SWITCH_ON
-            elif switch_on:
-                self.state = SWITCHED_ON
-        elif state == QUICK_STOP_ACTIVE:
-            if disable_voltage:
-                self.state = SWITCH_ON_DISABLED
-            elif enable and not self._qs_latched:
-                self.state = OPERATION_ENABLED  # transition 16
+        target = DEVICE_CONTROL.get((state, command))
+        if target == QUICK_STOP_ACTIVE:
+            self._quick_stop(latched=False)
+        elif target == OPERATION_ENABLED and state == QUICK_STOP_ACTIVE and self._qs_latched:
+            return  # a quick stop the drive raised itself waits for enable operation anew
+        elif target is not None:
+            self.state = target
 
     @property
     def statusword(self) -> int:
@@ -440,9 +408,14 @@ class Cia402Device:
         elif index == OD_COB_ID_SYNC:
             if value & 0x7FFFF800:  # bit 30 = produce SYNC: this drive does not
                 return SDO_ABORT_VALUE_RANGE
-        elif OD_RPDO_COMM <= index < OD_RPDO_COMM + 4 or OD_TPDO_COMM <= index < OD_TPDO_COMM + 4:
-            rx = index < OD_TPDO_COMM
-            pdo = self._rpdos[index - OD_RPDO_COMM] if rx else self._tpdos[index - OD_TPDO_COMM]
+        elif (record := pdo_parameter(index)) is not None:
+            return self._check_pdo_write(record, sub, value)
+        return None
+
+    def _check_pdo_write(self, record: PdoParameter, sub: int, value: int) -> int | None:
+        """:meth:`_check_write` of a PDO's communication or mapping parameter."""
+        pdo = self._pdo(record)
+        if not record.mapping:
             if sub == 1:
                 valid = not value & PDO_INVALID
                 can_id = value & 0x7FF
@@ -454,28 +427,26 @@ class Cia402Device:
                     return SDO_ABORT_VALUE_RANGE
             elif sub == 2 and 240 < value < 254:
                 return SDO_ABORT_VALUE_RANGE  # reserved, or RTR-only (not emulated)
-        elif OD_RPDO_MAP <= index < OD_RPDO_MAP + 4 or OD_TPDO_MAP <= index < OD_TPDO_MAP + 4:
-            rx = index < OD_TPDO_MAP
-            base = OD_RPDO_MAP if rx else OD_TPDO_MAP
-            pdo = self._rpdos[index - base] if rx else self._tpdos[index - base]
-            if pdo.valid:
-                return SDO_ABORT_VALUE_RANGE  # CiA 301: invalidate the PDO first
-            if sub == 0:
-                if value > PDO_MAX_ENTRIES:
-                    return SDO_ABORT_VALUE_RANGE
-                bits = 0
-                for k in range(1, value + 1):
-                    entry = PdoEntry.decode(self._int(index, k))
-                    if self._mappable(entry, rx) is None:
-                        return SDO_ABORT_NOT_MAPPABLE
-                    bits += entry.bits
-                if bits > 64:
-                    return SDO_ABORT_PDO_LENGTH
-            else:
-                if self._int(index, 0) != 0:
-                    return SDO_ABORT_VALUE_RANGE  # CiA 301: set sub 0 to 0 first
-                if value and self._mappable(PdoEntry.decode(value), rx) is None:
+            return None
+        if pdo.valid:
+            return SDO_ABORT_VALUE_RANGE  # CiA 301: invalidate the PDO first
+        rx = record.kind == "RPDO"
+        if sub == 0:
+            if value > PDO_MAX_ENTRIES:
+                return SDO_ABORT_VALUE_RANGE
+            bits = 0
+            for k in range(1, value + 1):
+                entry = PdoEntry.decode(self._int(record.index, k))
+                if self._mappable(entry, rx) is None:
                     return SDO_ABORT_NOT_MAPPABLE
+                bits += entry.bits
+            if bits > 64:
+                return SDO_ABORT_PDO_LENGTH
+            return None
+        if self._int(record.index, 0) != 0:
+            return SDO_ABORT_VALUE_RANGE  # CiA 301: set sub 0 to 0 first
+        if value and self._mappable(PdoEntry.decode(value), rx) is None:
+            return SDO_ABORT_NOT_MAPPABLE
         return None
 
     def _mappable(self, entry: PdoEntry, rx: bool) -> str | None:
@@ -510,9 +481,7 @@ class Cia402Device:
         self.values[(index, sub)] = value
         if index == OD_CONTROLWORD:
             self._controlword(value)
-        elif OD_RPDO_COMM <= index < OD_RPDO_COMM + 4 or OD_RPDO_MAP <= index < OD_RPDO_MAP + 4 \
-                or OD_TPDO_COMM <= index < OD_TPDO_COMM + 4 \
-                or OD_TPDO_MAP <= index < OD_TPDO_MAP + 4:
+        elif pdo_parameter(index) is not None:
             self._compile_pdos()
         elif index == OD_HEARTBEAT_TIME:
             self._last_heartbeat = now  # the first heartbeat one period from now
@@ -525,9 +494,12 @@ class Cia402Device:
         self._tpdos = [self._compile(k, False) for k in range(4)]
         self._rpdo_by_id = {p.can_id: p for p in self._rpdos if p.valid}
 
+    def _pdo(self, record: PdoParameter) -> _Pdo:
+        """The compiled PDO a parameter record configures."""
+        return (self._rpdos if record.kind == "RPDO" else self._tpdos)[record.number - 1]
+
     def _compile(self, k: int, rx: bool) -> _Pdo:
-        comm = (OD_RPDO_COMM if rx else OD_TPDO_COMM) + k
-        mapping = (OD_RPDO_MAP if rx else OD_TPDO_MAP) + k
+        comm, mapping = pdo_parameters("RPDO" if rx else "TPDO", k + 1)
         old = getattr(self, "_rpdos" if rx else "_tpdos", None)
         cob = self._int(comm, 1)
         pdo = _Pdo(k + 1, trans_type=self._int(comm, 2), can_id=cob & 0x7FF)
@@ -606,12 +578,8 @@ class Cia402Device:
         if node not in (0, self.node_id):
             return
         was_operational = self.nmt_state == NMT_OPERATIONAL
-        if command == NMT_START:
-            self.nmt_state = NMT_OPERATIONAL
-        elif command == NMT_STOP:
-            self.nmt_state = NMT_STOPPED
-        elif command == NMT_PRE_OPERATIONAL:
-            self.nmt_state = NMT_PRE_OPERATIONAL_STATE
+        if command in NMT_COMMAND_STATES:
+            self.nmt_state = NMT_COMMAND_STATES[command]
         elif command == NMT_RESET_NODE:
             silent = self.silent
             self._power_on()
@@ -823,7 +791,7 @@ class Cia402Device:
         for k, pdo in enumerate(self._tpdos):
             if not pdo.valid or pdo.layout is None or pdo.trans_type not in PDO_EVENT_DRIVEN:
                 continue
-            comm = OD_TPDO_COMM + k
+            comm = pdo_parameters("TPDO", k + 1)[0]
             inhibit = self._int(comm, 3) * 1e-4
             timer = self._int(comm, 5) * 1e-3
             last = pdo.last_time
@@ -875,3 +843,6 @@ if TYPE_CHECKING:
         host: Cia402Host, device: Cia402Device
     ) -> tuple[DriverHost, SteppedArming, DriverDevice]:
         return host, host, device
+
+
+__all__ = ["EMCY_DEFAULT_INJECTED", "Cia402Device"]

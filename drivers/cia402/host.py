@@ -31,33 +31,10 @@ from ..canopen.nmt import (
     decode_heartbeat,
     nmt_frame,
 )
-from ..canopen.objects import (
-    OD_CYCLE_PERIOD,
-    OD_HEARTBEAT_TIME,
-    OD_RPDO_COMM,
-    OD_RPDO_MAP,
-    OD_TPDO_COMM,
-    OD_TPDO_MAP,
-)
-from ..canopen.pdo import PDO_INVALID, PDO_SYNC_EVERY, PdoLayout
-from ..canopen.sdo import (
-    FORMATS,
-    SDO_ABORT_NO_OBJECT,
-    SDO_ABORT_NO_SUBINDEX,
-    SDO_CS_ABORT,
-    SDO_SCS_DOWNLOAD,
-    SDO_SCS_UPLOAD,
-    Sdo,
-    decode_sdo,
-    decode_value,
-    encode_sdo_download,
-    encode_sdo_upload_request,
-    encode_value,
-    saturate,
-    sdo_abort_text,
-    sdo_frame,
-    wrap_int32,
-)
+from ..canopen.objects import OD_CYCLE_PERIOD, OD_HEARTBEAT_TIME, pdo_parameters
+from ..canopen.pdo import PDO_INVALID, PDO_SYNC_EVERY, PdoLayout, pdo_cob_id
+from ..canopen.sdo import Sdo, decode_sdo, saturate, wrap_int32
+from ..canopen.sdo_client import SdoClient, SdoTransfer, sdo_download_frame
 from ..wire import motor_setpoint, positive_or_none
 from .profile import (
     CW_DISABLE_VOLTAGE,
@@ -93,36 +70,38 @@ from .profile import (
 
 MODES = ("torque", "velocity")
 
-# SDO aborts that mean "this drive has no such object": an optional step is skipped on them.
-_ABSENT = frozenset({SDO_ABORT_NO_OBJECT, SDO_ABORT_NO_SUBINDEX})
-
 
 @dataclass
 class _Step:
-    """One step of the bring-up. ``kind``: ``nmt`` (fire and go on), ``write`` / ``read`` (SDO,
-    wait for the answer), ``bootup`` (wait for the boot-up message), ``enable`` (402 state
-    machine by controlword in RPDO1)."""
+    """One step of the bring-up. ``kind``: ``nmt`` (send ``command`` and go on), ``sdo`` (the
+    transfer ``sdo``, waiting for its answer), ``bootup`` (wait for the boot-up message),
+    ``enable`` (402 state machine by controlword in RPDO1)."""
 
     kind: str
-    index: int = 0
-    subindex: int = 0
-    fmt: str = ""
-    value: int = 0
-    optional: bool = False
+    sdo: SdoTransfer | None = None
+    command: int = 0
+    optional: bool = False  # sdo: skipped when the drive has no such object
     check: Callable[[int], str | None] | None = None  # read: error text, or None when fine
     then: Callable[[float], None] | None = None  # after success, with the poll time
 
     def describe(self) -> str:
-        what = object_name(self.index, self.subindex)
-        if self.kind == "write":
-            return f"SDO write {what} = {self.value}"
-        if self.kind == "read":
-            return f"SDO read {what}"
+        if self.sdo is not None:
+            return self.sdo.describe(object_name)
         if self.kind == "nmt":
-            return f"NMT 0x{self.value:02X}"
+            return f"NMT 0x{self.command:02X}"
         if self.kind == "bootup":
             return "waiting for the boot-up message"
         return "402 state machine to OPERATION ENABLED"
+
+
+def _write(index: int, subindex: int, fmt: str, value: int, *, optional: bool = False,
+           then: Callable[[float], None] | None = None) -> _Step:
+    return _Step("sdo", SdoTransfer(index, subindex, fmt, value), optional=optional, then=then)
+
+
+def _read(index: int, subindex: int, fmt: str, check: Callable[[int], str | None]) -> _Step:
+    """An optional read: a drive without the object skips its ``check``."""
+    return _Step("sdo", SdoTransfer(index, subindex, fmt), optional=True, check=check)
 
 
 class Cia402Host:
@@ -236,12 +215,9 @@ class Cia402Host:
         self._error: str | None = None  # why the bring-up failed, without the node prefix
         self._steps: list[_Step] = []
         self._step = 0
-        self._sent = False  # current SDO request on the wire, awaiting its answer
-        self._sent_at: float | None = None
-        self._tries = 0
+        self._sdo = SdoClient(self.node_id, timeout=self.sdo_timeout, retries=self.sdo_retries,
+                              name=object_name)
         self._started_at: float | None = None  # of the current waiting step
-        self._got: int | None = None  # SDO answer value for the current step
-        self._answered = False
         self._bootup_seen = False
         self._rpdo_ours = False  # RPDO1 is mapped as self._layout says
         self._cw = CW_DISABLE_VOLTAGE
@@ -255,8 +231,8 @@ class Cia402Host:
         self._hb_lost: str | None = None
         self._pos_raw: int | None = None
         self._pos_acc = 0
-        self._t1: float | None = None
-        self._t2: float | None = None
+        self._tpdo1_at: float | None = None  # receive times of the newest TPDO1 and TPDO2
+        self._tpdo2_at: float | None = None
         fb = self.feedback
         fb.armed = False
         fb.state = "unknown"
@@ -297,7 +273,7 @@ class Cia402Host:
             self._pos_acc = acc
             self._pos_raw = position
             self.feedback.angle = angle
-            self._t1 = msg.timestamp
+            self._tpdo1_at = msg.timestamp
             self._update_stamp()
             return True
         if arb == self._id_tpdo2:
@@ -311,7 +287,7 @@ class Cia402Host:
             fb = self.feedback
             fb.speed = speed
             fb.torque = wheel_torque
-            self._t2 = msg.timestamp
+            self._tpdo2_at = msg.timestamp
             self._update_stamp()
             return True
         if arb == self._id_sdo:
@@ -333,8 +309,9 @@ class Cia402Host:
         return self._reject("not_feedback")
 
     def _update_stamp(self) -> None:
-        t1, t2 = self._t1, self._t2
-        self.feedback.stamp = None if t1 is None or t2 is None else min(t1, t2)
+        tpdo1_at, tpdo2_at = self._tpdo1_at, self._tpdo2_at
+        self.feedback.stamp = (None if tpdo1_at is None or tpdo2_at is None
+                               else min(tpdo1_at, tpdo2_at))
 
     def _apply_statusword(self, statusword: int) -> None:
         self.statusword = statusword
@@ -368,43 +345,11 @@ class Cia402Host:
 
     def _sdo_answer(self, sdo: Sdo) -> bool:
         step = self._current()
-        if (
-            step is None
-            or step.kind not in ("write", "read")
-            or not self._sent
-            or (sdo.index, sdo.subindex) != (step.index, step.subindex)
-        ):
+        if step is None or not self._sdo.handle(sdo):
             return self._reject("sdo_unexpected")
-        if sdo.command == SDO_CS_ABORT:
-            code = sdo.abort_code
-            if step.optional and code in _ABSENT:
-                self._answered = True  # skipped: this drive has no such object
-                self._got = None
-                return True
-            verb = "write" if step.kind == "write" else "read"
-            value = f" = {step.value}" if step.kind == "write" else ""
-            self._fail(f"SDO {verb} {object_name(step.index, step.subindex)}{value} refused: "
-                       f"abort 0x{code:08X} ({sdo_abort_text(code)})")
-            return True
-        if step.kind == "write" and sdo.command == SDO_SCS_DOWNLOAD:
-            self._answered = True
-            return True
-        if step.kind == "read" and sdo.command == SDO_SCS_UPLOAD and not sdo.expedited:
-            self._fail(f"SDO read {object_name(step.index, step.subindex)}: answered with a "
-                       f"segmented transfer, expected an expedited one")
-            return True
-        if step.kind == "read" and sdo.command == SDO_SCS_UPLOAD:
-            size = FORMATS[step.fmt].size
-            payload = sdo.data if sdo.size_indicated else sdo.data[:size]
-            if len(payload) < size:
-                self._fail(f"SDO read {object_name(step.index, step.subindex)}: answer of "
-                           f"{len(payload)} bytes, expected {size}")
-                return True
-            # Some drives answer a u16 in 4 bytes: the low bytes are the value.
-            self._got = decode_value(step.fmt, payload[:size])
-            self._answered = True
-            return True
-        return self._reject("sdo_unexpected")
+        if self._sdo.error is not None and not (step.optional and self._sdo.absent):
+            self._fail(self._sdo.error)
+        return True
 
     # -- state -----------------------------------------------------------------------------
 
@@ -484,61 +429,59 @@ class Cia402Host:
     def _fail(self, text: str) -> None:
         self._error = text
         self._phase = "failed"
+        self._sdo.close()
         self.feedback.armed = False
 
     def _build_steps(self, mode: str) -> list[_Step]:
-        n = self.node_id
         steps: list[_Step] = []
         if self.reset_communication:
-            steps += [_Step("nmt", value=NMT_RESET_COMMUNICATION), _Step("bootup")]
+            steps += [_Step("nmt", command=NMT_RESET_COMMUNICATION), _Step("bootup")]
         else:
-            steps.append(_Step("nmt", value=NMT_PRE_OPERATIONAL))
+            steps.append(_Step("nmt", command=NMT_PRE_OPERATIONAL))
         if self.check_rated_torque:
-            steps.append(_Step("read", OD_RATED_TORQUE, 0, "I", optional=True,
-                               check=self._check_rated))
+            steps.append(_read(OD_RATED_TORQUE, 0, "I", self._check_rated))
         target = MODE_CST if mode == "torque" else MODE_CSV
-        steps.append(_Step("write", OD_MODES, 0, "b", target))
-        steps.append(_Step("read", OD_MODES_DISPLAY, 0, "b", optional=True,
-                           check=lambda v: None if v == target else
+        steps.append(_write(OD_MODES, 0, "b", target))
+        steps.append(_read(OD_MODES_DISPLAY, 0, "b",
+                           lambda v: None if v == target else
                            f"0x6061:00 (modes of operation display) reads {v} after writing "
                            f"0x6060:00 = {target}"))
-        rpdo = self._pdo_steps(OD_RPDO_COMM, OD_RPDO_MAP, COB_RPDO[0] + n, self._layout)
+        rpdo = self._pdo_steps("RPDO", 1, self._layout)
         rpdo[-1].then = self._own_rpdo
         steps += rpdo
-        steps += self._pdo_steps(OD_TPDO_COMM, OD_TPDO_MAP, COB_TPDO[0] + n,
-                                 TPDO1_STATUS_POSITION)
-        steps += self._pdo_steps(OD_TPDO_COMM + 1, OD_TPDO_MAP + 1, COB_TPDO[1] + n,
-                                 TPDO2_VELOCITY_TORQUE)
-        for k in (2, 3):  # TPDO3/4 off: no unread frames on every SYNC
-            steps.append(_Step("write", OD_TPDO_COMM + k, 1, "I",
-                               PDO_INVALID | (COB_TPDO[k] + n), optional=True))
+        steps += self._pdo_steps("TPDO", 1, TPDO1_STATUS_POSITION)
+        steps += self._pdo_steps("TPDO", 2, TPDO2_VELOCITY_TORQUE)
+        for number in (3, 4):  # TPDO3/4 off: no unread frames on every SYNC
+            comm, _mapping = pdo_parameters("TPDO", number)
+            cob = pdo_cob_id("TPDO", number, self.node_id)
+            steps.append(_write(comm, 1, "I", PDO_INVALID | cob, optional=True))
         value, index = interpolation_period(self.control_period)
-        steps.append(_Step("write", OD_INTERPOLATION_PERIOD, 1, "B", value))
-        steps.append(_Step("write", OD_INTERPOLATION_PERIOD, 2, "b", index))
-        steps.append(_Step("write", OD_CYCLE_PERIOD, 0, "I",
-                           round(self.control_period * 1e6), optional=True))
-        steps.append(_Step("write", OD_HEARTBEAT_TIME, 0, "H", self.heartbeat_ms,
-                           then=self._watch_heartbeat))
+        steps.append(_write(OD_INTERPOLATION_PERIOD, 1, "B", value))
+        steps.append(_write(OD_INTERPOLATION_PERIOD, 2, "b", index))
+        steps.append(_write(OD_CYCLE_PERIOD, 0, "I", round(self.control_period * 1e6),
+                            optional=True))
+        steps.append(_write(OD_HEARTBEAT_TIME, 0, "H", self.heartbeat_ms,
+                            then=self._watch_heartbeat))
         if self.max_torque_permille is not None:
-            steps.append(_Step("write", OD_MAX_TORQUE, 0, "H", self.max_torque_permille))
-        steps.append(_Step("read", OD_ERROR_CODE, 0, "H", optional=True,
-                           check=self._note_error_code))
-        steps.append(_Step("nmt", value=NMT_START))
+            steps.append(_write(OD_MAX_TORQUE, 0, "H", self.max_torque_permille))
+        steps.append(_read(OD_ERROR_CODE, 0, "H", self._note_error_code))
+        steps.append(_Step("nmt", command=NMT_START))
         steps.append(_Step("enable"))
         return steps
 
-    @staticmethod
-    def _pdo_steps(comm: int, mapping: int, cob: int, layout: PdoLayout) -> list[_Step]:
+    def _pdo_steps(self, kind: str, number: int, layout: PdoLayout) -> list[_Step]:
         """CiA 301's order: invalidate, transmission type, clear, entries, count, validate."""
+        comm, mapping = pdo_parameters(kind, number)
+        cob = pdo_cob_id(kind, number, self.node_id)
         steps = [
-            _Step("write", comm, 1, "I", PDO_INVALID | cob),
-            _Step("write", comm, 2, "B", PDO_SYNC_EVERY),
-            _Step("write", mapping, 0, "B", 0),
+            _write(comm, 1, "I", PDO_INVALID | cob),
+            _write(comm, 2, "B", PDO_SYNC_EVERY),
+            _write(mapping, 0, "B", 0),
         ]
         for k, value in enumerate(layout.mapping_values(), start=1):
-            steps.append(_Step("write", mapping, k, "I", value))
-        steps.append(_Step("write", mapping, 0, "B", len(layout.entries)))
-        steps.append(_Step("write", comm, 1, "I", cob))
+            steps.append(_write(mapping, k, "I", value))
+        steps.append(_write(mapping, 0, "B", len(layout.entries)))
+        steps.append(_write(comm, 1, "I", cob))
         return steps
 
     def _check_rated(self, value: int) -> str | None:
@@ -574,20 +517,8 @@ class Cia402Host:
 
     def _next(self) -> None:
         self._step += 1
-        self._sent = False
-        self._sent_at = None
-        self._tries = 0
+        self._sdo.close()
         self._started_at = None
-        self._answered = False
-        self._got = None
-
-    def _request(self, step: _Step) -> can.Message:
-        if step.kind == "write":
-            payload = encode_sdo_download(step.index, step.subindex,
-                                          encode_value(step.fmt, step.value))
-        else:
-            payload = encode_sdo_upload_request(step.index, step.subindex)
-        return sdo_frame(self.node_id, payload)
 
     def _sends(self, now: float | None = None) -> list[can.Message]:
         """Frames of the steps that can go now: NMT commands, the next SDO request (its answer
@@ -595,14 +526,11 @@ class Cia402Host:
         out: list[can.Message] = []
         while (step := self._current()) is not None:
             if step.kind == "nmt":
-                out.append(nmt_frame(step.value, self.node_id))
+                out.append(nmt_frame(step.command, self.node_id))
                 self._next()
                 continue
-            if step.kind in ("write", "read") and not self._sent:
-                out.append(self._request(step))
-                self._sent = True
-                self._sent_at = now
-                self._tries += 1
+            if step.sdo is not None and self._sdo.transfer is None:
+                out.append(self._sdo.start(step.sdo, now))
             break
         return out
 
@@ -615,29 +543,24 @@ class Cia402Host:
         step = self._current()
         if step is None:
             return []
-        if step.kind in ("write", "read"):
-            if self._answered:
-                if step.kind == "read" and step.check is not None and self._got is not None:
-                    problem = step.check(self._got)
-                    if problem is not None:
-                        self._fail(problem)
-                        return []
-                if step.then is not None:
-                    step.then(now)
-                self._next()
-                return self._sends(now)
-            if self._sent_at is None:
-                self._sent_at = now
-            elif now - self._sent_at > self.sdo_timeout:
-                if self._tries > self.sdo_retries:
-                    self._fail(f"no answer to {step.describe()} after {self._tries} tries of "
-                               f"{self.sdo_timeout:g} s (node missing, wrong node id or "
-                               f"bitrate?)")
+        if step.sdo is not None:
+            sdo = self._sdo
+            if not sdo.done:
+                again = sdo.poll(now)
+                if sdo.error is not None:  # no answer after the last try
+                    self._fail(sdo.error)
+                return again
+            # Answered (a refusal has failed the bring-up already, unless the step is optional
+            # and the drive has no such object).
+            if step.check is not None and sdo.value is not None:
+                problem = step.check(sdo.value)
+                if problem is not None:
+                    self._fail(problem)
                     return []
-                self._sent_at = now
-                self._tries += 1
-                return [self._request(step)]
-            return []
+            if step.then is not None:
+                step.then(now)
+            self._next()
+            return self._sends(now)
         if step.kind == "bootup":
             if self._bootup_seen:
                 self._next()
@@ -750,9 +673,8 @@ class Cia402Host:
         if self._rpdo_ours:
             out.append(self._rpdo(CW_QUICK_STOP, 0))
         out += [
-            sdo_frame(n, encode_sdo_download(OD_CONTROLWORD, 0, encode_value("H", CW_QUICK_STOP))),
-            sdo_frame(n, encode_sdo_download(OD_CONTROLWORD, 0,
-                                             encode_value("H", CW_DISABLE_VOLTAGE))),
+            sdo_download_frame(n, OD_CONTROLWORD, 0, "H", CW_QUICK_STOP),
+            sdo_download_frame(n, OD_CONTROLWORD, 0, "H", CW_DISABLE_VOLTAGE),
             nmt_frame(NMT_PRE_OPERATIONAL, n),
         ]
         if self._phase in ("arming", "armed"):
@@ -760,3 +682,6 @@ class Cia402Host:
         self._was_enabled = False  # leaving OPERATION ENABLED is asked for now, not a fault
         self.feedback.armed = False
         return out
+
+
+__all__ = ["MODES", "Cia402Host"]

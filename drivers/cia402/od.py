@@ -55,3 +55,6 @@ def load_object_dictionary(eds: str | Path, node_id: int) -> dict[tuple[int, int
                 var = obj[sub]
                 add(var, f"{obj.name}.{var.name}")
     return out
+
+
+__all__ = ["EDS_PATH", "Obj", "load_object_dictionary"]

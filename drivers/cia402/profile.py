@@ -6,17 +6,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..canopen.objects import (
-    OD_COB_ID_SYNC,
-    OD_CYCLE_PERIOD,
-    OD_DEVICE_TYPE,
-    OD_ERROR_REGISTER,
-    OD_HEARTBEAT_TIME,
-    OD_RPDO_COMM,
-    OD_RPDO_MAP,
-    OD_TPDO_COMM,
-    OD_TPDO_MAP,
-)
+from .. import tables
+from ..canopen.objects import COMMUNICATION_OBJECT_NAMES, object_label, pdo_parameter
 from ..canopen.pdo import PdoLayout
 
 # Controlword 0x6040 commands (bits 0-3 and 7).
@@ -48,6 +39,50 @@ STATUSWORD_STATES: tuple[tuple[str, int, int], ...] = (
 )
 SW_VOLTAGE_ENABLED = 0x0010
 SW_REMOTE = 0x0200
+# The statusword bits of each state, as the emulated drive reports them (with SW_REMOTE).
+STATUSWORD_BITS: dict[str, int] = {
+    NOT_READY_TO_SWITCH_ON: 0x0000,
+    SWITCH_ON_DISABLED: 0x0040,
+    READY_TO_SWITCH_ON: 0x0021 | SW_VOLTAGE_ENABLED,
+    SWITCHED_ON: 0x0023 | SW_VOLTAGE_ENABLED,
+    OPERATION_ENABLED: 0x0027 | SW_VOLTAGE_ENABLED,
+    QUICK_STOP_ACTIVE: 0x0007 | SW_VOLTAGE_ENABLED,
+    FAULT_REACTION_ACTIVE: 0x000F | SW_VOLTAGE_ENABLED,
+    FAULT: 0x0008,
+}
+
+# Device control: the state each controlword command leads to from each state (CiA 402's
+# transition numbers); a pair that is missing changes nothing.
+DEVICE_CONTROL: dict[tuple[str, str], str] = {
+    (SWITCH_ON_DISABLED, "shutdown"): READY_TO_SWITCH_ON,  # 2
+    (READY_TO_SWITCH_ON, "switch on"): SWITCHED_ON,  # 3
+    (READY_TO_SWITCH_ON, "enable operation"): OPERATION_ENABLED,  # 3 + 4
+    (READY_TO_SWITCH_ON, "disable voltage"): SWITCH_ON_DISABLED,  # 7
+    (READY_TO_SWITCH_ON, "quick stop"): SWITCH_ON_DISABLED,  # 7
+    (SWITCHED_ON, "enable operation"): OPERATION_ENABLED,  # 4
+    (SWITCHED_ON, "shutdown"): READY_TO_SWITCH_ON,  # 6
+    (SWITCHED_ON, "disable voltage"): SWITCH_ON_DISABLED,  # 10
+    (SWITCHED_ON, "quick stop"): SWITCH_ON_DISABLED,  # 10
+    (OPERATION_ENABLED, "switch on"): SWITCHED_ON,  # 5, disable operation
+    (OPERATION_ENABLED, "shutdown"): READY_TO_SWITCH_ON,  # 8
+    (OPERATION_ENABLED, "disable voltage"): SWITCH_ON_DISABLED,  # 9
+    (OPERATION_ENABLED, "quick stop"): QUICK_STOP_ACTIVE,  # 11, then per 0x605A
+    (QUICK_STOP_ACTIVE, "disable voltage"): SWITCH_ON_DISABLED,  # 12
+    (QUICK_STOP_ACTIVE, "enable operation"): OPERATION_ENABLED,  # 16
+}
+
+
+def controlword_command(controlword: int) -> str:
+    """The command a controlword gives (bits 0-3; fault reset, bit 7's rising edge, apart):
+    ``disable voltage``, ``quick stop``, ``shutdown``, ``switch on`` or ``enable operation``."""
+    if not controlword & 0x02:
+        return "disable voltage"
+    if controlword & 0x06 == 0x02:
+        return "quick stop"
+    if controlword & 0x07 == 0x06:
+        return "shutdown"
+    return "enable operation" if controlword & 0x08 else "switch on"
+
 
 MODE_NONE = 0
 MODE_CSV = 9  # cyclic synchronous velocity
@@ -81,40 +116,17 @@ OD_INTERPOLATION_PERIOD = 0x60C2
 OD_TARGET_VELOCITY = 0x60FF
 OD_SUPPORTED_MODES = 0x6502
 
-OBJECT_NAMES: dict[int, str] = {
-    OD_DEVICE_TYPE: "device type",
-    OD_ERROR_REGISTER: "error register",
-    OD_COB_ID_SYNC: "COB-ID SYNC",
-    OD_CYCLE_PERIOD: "communication cycle period",
-    OD_HEARTBEAT_TIME: "producer heartbeat time",
-    OD_ERROR_CODE: "error code",
-    OD_CONTROLWORD: "controlword",
-    OD_STATUSWORD: "statusword",
-    OD_QUICK_STOP_OPTION: "quick stop option code",
-    OD_MODES: "modes of operation",
-    OD_MODES_DISPLAY: "modes of operation display",
-    OD_POSITION_ACTUAL: "position actual value",
-    OD_VELOCITY_ACTUAL: "velocity actual value",
-    OD_TARGET_TORQUE: "target torque",
-    OD_MAX_TORQUE: "max torque",
-    OD_RATED_TORQUE: "motor rated torque",
-    OD_TORQUE_ACTUAL: "torque actual value",
-    OD_INTERPOLATION_PERIOD: "interpolation time period",
-    OD_TARGET_VELOCITY: "target velocity",
-    OD_SUPPORTED_MODES: "supported drive modes",
-}
+# What error messages call the objects: CiA 301's and this profile's.
+OBJECT_NAMES: dict[int, str] = {**COMMUNICATION_OBJECT_NAMES,
+                                **tables.load("drivers.cia402", "profile.yaml")["object_name"]}
 
 
 def object_name(index: int, subindex: int) -> str:
     """``0x1600:01 (RPDO1 mapping)``: how error messages name an object."""
     name = OBJECT_NAMES.get(index)
-    if name is None:
-        for base, what in ((OD_RPDO_COMM, "RPDO{} communication"), (OD_RPDO_MAP, "RPDO{} mapping"),
-                           (OD_TPDO_COMM, "TPDO{} communication"),
-                           (OD_TPDO_MAP, "TPDO{} mapping")):
-            if base <= index < base + 4:
-                name = what.format(index - base + 1)
-    label = f"0x{index:04X}:{subindex:02X}"
+    if name is None and (pdo := pdo_parameter(index)) is not None:
+        name = str(pdo)
+    label = object_label(index, subindex)
     return f"{label} ({name})" if name else label
 
 
@@ -186,13 +198,16 @@ class Cia402Scaling:
     def permille(self, torque_nm: float) -> float:
         return torque_nm * 1e6 / self.rated_torque_mnm
 
-STATUSWORD_BITS: dict[str, int] = {
-    NOT_READY_TO_SWITCH_ON: 0x0000,
-    SWITCH_ON_DISABLED: 0x0040,
-    READY_TO_SWITCH_ON: 0x0021 | SW_VOLTAGE_ENABLED,
-    SWITCHED_ON: 0x0023 | SW_VOLTAGE_ENABLED,
-    OPERATION_ENABLED: 0x0027 | SW_VOLTAGE_ENABLED,
-    QUICK_STOP_ACTIVE: 0x0007 | SW_VOLTAGE_ENABLED,
-    FAULT_REACTION_ACTIVE: 0x000F | SW_VOLTAGE_ENABLED,
-    FAULT: 0x0008,
-}
+
+__all__ = ["CW_DISABLE_VOLTAGE", "CW_ENABLE_OPERATION", "CW_FAULT_RESET", "CW_QUICK_STOP",
+           "CW_SHUTDOWN", "CW_SWITCH_ON", "DEVICE_CONTROL", "FAULT", "FAULT_REACTION_ACTIVE",
+           "MODE_CST", "MODE_CSV", "MODE_NAMES", "MODE_NONE", "MODE_SUPPORT_BITS",
+           "NOT_READY_TO_SWITCH_ON", "OBJECT_NAMES", "OD_CONTROLWORD", "OD_ERROR_CODE",
+           "OD_INTERPOLATION_PERIOD", "OD_MAX_TORQUE", "OD_MODES", "OD_MODES_DISPLAY",
+           "OD_POSITION_ACTUAL", "OD_QUICK_STOP_OPTION", "OD_RATED_TORQUE", "OD_STATUSWORD",
+           "OD_SUPPORTED_MODES", "OD_TARGET_TORQUE", "OD_TARGET_VELOCITY", "OD_TORQUE_ACTUAL",
+           "OD_VELOCITY_ACTUAL", "OPERATION_ENABLED", "QUICK_STOP_ACTIVE", "READY_TO_SWITCH_ON",
+           "RPDO1_TORQUE", "RPDO1_VELOCITY", "STATUSWORD_BITS", "STATUSWORD_STATES", "SWITCHED_ON",
+           "SWITCH_ON_DISABLED", "SW_REMOTE", "SW_VOLTAGE_ENABLED", "TPDO1_STATUS_POSITION",
+           "TPDO2_VELOCITY_TORQUE", "Cia402Scaling", "controlword_command", "interpolation_period",
+           "object_name", "statusword_state"]
