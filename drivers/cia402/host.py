@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
 
-from drivers.base import DriverError, WheelFeedback, WheelMount
+from drivers.base import WheelMount
 
 from ..canopen.emcy import Emcy, decode_emcy, emcy_text
 from ..canopen.ids import (
@@ -35,7 +34,7 @@ from ..canopen.objects import OD_CYCLE_PERIOD, OD_HEARTBEAT_TIME, pdo_parameters
 from ..canopen.pdo import PDO_INVALID, PDO_SYNC_EVERY, PdoLayout, pdo_cob_id
 from ..canopen.sdo import Sdo, decode_sdo, saturate, wrap_int32
 from ..canopen.sdo_client import SdoClient, SdoTransfer, sdo_download_frame
-from ..wire import motor_setpoint, positive_or_none
+from ..host import MODES, HostBase
 from .profile import (
     CW_DISABLE_VOLTAGE,
     CW_ENABLE_OPERATION,
@@ -67,8 +66,6 @@ from .profile import (
     object_name,
     statusword_state,
 )
-
-MODES = ("torque", "velocity")
 
 
 @dataclass
@@ -104,7 +101,7 @@ def _read(index: int, subindex: int, fmt: str, check: Callable[[int], str | None
     return _Step("sdo", SdoTransfer(index, subindex, fmt), optional=True, check=check)
 
 
-class Cia402Host:
+class Cia402Host(HostBase):
     """The bridge's end of one CiA 402 drive.
 
     Bring-up (a non-blocking state machine: :meth:`arm_frames` starts it, :meth:`handle`
@@ -159,8 +156,6 @@ class Cia402Host:
         check_rated_torque: bool = True,
     ) -> None:
         check_node_id(node_id)
-        self.node_id = node_id
-        self.mount = mount
         self.scaling = Cia402Scaling(increments_per_rev, velocity_units_per_rev_s,
                                      rated_torque_mnm)
         interpolation_period(control_period)  # refuses a period 0x60C2 cannot express
@@ -176,8 +171,7 @@ class Cia402Host:
                             ("heartbeat_timeout", self.heartbeat_timeout)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0, got {value}")
-        self.torque_limit = positive_or_none(torque_limit, "torque_limit")
-        self.vel_limit = positive_or_none(vel_limit, "vel_limit")
+        super().__init__(node_id, mount, torque_limit=torque_limit, vel_limit=vel_limit)
         if max_torque_permille is not None and not 0 < max_torque_permille <= 0xFFFF:
             raise ValueError(f"max_torque_permille must be 1..65535, got {max_torque_permille}")
         self.max_torque_permille = max_torque_permille
@@ -187,9 +181,6 @@ class Cia402Host:
         self.boot_timeout = boot_timeout
         self.enable_timeout = enable_timeout
         self.check_rated_torque = check_rated_torque
-        self.feedback = WheelFeedback()
-        self.rejected: Counter[str] = Counter()
-        self.mode: str | None = None
         self._layout: PdoLayout = RPDO1_TORQUE
         n = node_id
         self._id_tpdo1 = COB_TPDO[0] + n
@@ -245,15 +236,7 @@ class Cia402Host:
         ids = (self._id_emcy, self._id_tpdo1, self._id_tpdo2, self._id_sdo, self._id_heartbeat)
         return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in ids]
 
-    def _reject(self, reason: str) -> bool:
-        self.rejected[reason] += 1
-        return False
-
-    def handle(self, msg: can.Message) -> bool:
-        if msg.is_error_frame:
-            return self._reject("error_frame")
-        if msg.is_extended_id:
-            return self._reject("extended_id")
+    def _decode(self, msg: can.Message) -> bool:
         if msg.is_remote_frame:
             return self._reject("rtr")
         arb = msg.arbitration_id
@@ -652,12 +635,9 @@ class Cia402Host:
         """RPDO1: controlword enable operation + the target (per-mille of the rated torque,
         INTEGER16; or velocity units, INTEGER32). Nothing while the bring-up runs (:meth:`poll`
         owns RPDO1 then) or after it failed."""
-        mode = self.mode
-        if mode is None:
-            raise DriverError(f"node {self.node_id}: command before arm_frames() chose a mode")
+        mode, motor = self._setpoint(value)
         if self._phase != "armed":
             return []
-        motor = motor_setpoint(self.mount, mode, value, self.torque_limit, self.vel_limit)
         if mode == "torque":
             target = saturate("h", self.scaling.permille(motor))
         else:

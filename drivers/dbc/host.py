@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import math
-from collections import Counter
 from typing import Any
 
 import can
 
-from ..base import DriverError, WheelFeedback, WheelMount
-from ..wire import motor_setpoint
+from ..base import WheelMount
+from ..host import HostBase
 from .mapping import MODES, DbcMapping, SignalMap, Step
 
 _F32_MAX = 3.4028234663852886e38
@@ -58,21 +57,18 @@ class DbcCodec:
         return [self.frame(step.message, step.values(mode))]
 
 
-class DbcHost:
+class DbcHost(HostBase):
     """A :class:`~drivers.base.DriverHost` from a DBC: arms and disarms by the mapping's
     sequences, commands through its command signals (clamped to the motor-side limits), reads
     position, velocity, torque and the state message into :attr:`feedback`."""
 
     def __init__(self, mapping: DbcMapping, node_id: int, mount: WheelMount, *,
                  torque_limit: float | None, vel_limit: float | None) -> None:
-        self.m, self.node_id, self.mount = mapping, node_id, mount
+        super().__init__(node_id, mount, torque_limit=torque_limit, vel_limit=vel_limit)
+        self.m = mapping
         self.codec = DbcCodec(mapping, node_id)
-        self.torque_limit, self.vel_limit = torque_limit, vel_limit
-        self.feedback = WheelFeedback()
-        self.mode: str | None = None
         self.state_value: int | None = None
         self.error_code = 0
-        self.rejected: Counter[str] = Counter()
         self.torque_target = math.nan
         self._state_id = self.codec.can_id(mapping.state.message)
         self._choices = {}
@@ -86,15 +82,7 @@ class DbcHost:
     def rx_filters(self) -> list[dict[str, int | bool]]:
         return [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in self.codec.ids()]
 
-    def _reject(self, reason: str) -> bool:
-        self.rejected[reason] += 1
-        return False
-
-    def handle(self, msg: can.Message) -> bool:
-        if msg.is_error_frame:
-            return self._reject("error_frame")
-        if msg.is_extended_id:
-            return self._reject("extended_id")
+    def _decode(self, msg: can.Message) -> bool:
         if self.codec.message_at(msg.arbitration_id) is None:
             return self._reject("other_node")
         if msg.is_remote_frame:
@@ -147,9 +135,6 @@ class DbcHost:
             return self._choices[value]
         return "IDLE" if value == st.idle else "ARMED" if value == st.armed else str(value)
 
-    def is_armed(self) -> bool:
-        return self.feedback.armed
-
     def fault(self) -> str | None:
         if not self.error_code:
             return None
@@ -173,10 +158,7 @@ class DbcHost:
         return [f for step in self.m.arm for f in self.codec.step_frame(step, mode, zero)]
 
     def command_frames(self, value: float) -> list[can.Message]:
-        mode = self.mode
-        if mode is None:
-            raise DriverError(f"node {self.node_id}: command before arm_frames() chose a mode")
-        motor = motor_setpoint(self.mount, mode, value, self.torque_limit, self.vel_limit)
+        mode, motor = self._setpoint(value)
         return [self._command(mode, max(-_F32_MAX, min(_F32_MAX, motor)))]
 
     def disarm_frames(self) -> list[can.Message]:

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import math
-from collections import Counter
 
 import can
 
-from drivers.base import DriverError, WheelFeedback, WheelMount
-
-from ..wire import motor_setpoint, positive_or_none
+from ..base import WheelMount
+from ..host import MODES, HostBase
 from .protocol import (
     AXIS_ERRORS_05,
     AXIS_STATE_CLOSED_LOOP_CONTROL,
@@ -57,11 +55,10 @@ from .protocol import (
     normalise_firmware,
 )
 
-MODES = ("torque", "velocity")
 REORDER_WINDOW_S = 1.0  # feedback older than the newest by less than this: out of order
 
 
-class OdriveHost:
+class OdriveHost(HostBase):
     """The bridge's end of one ODrive axis.
 
     Feedback lands in :attr:`feedback` in wheel units. ``torque_limit`` [N m] and ``vel_limit``
@@ -93,16 +90,11 @@ class OdriveHost:
         torques_cyclic: bool = True,
     ) -> None:
         check_node_id(node_id)
-        self.node_id = node_id
-        self.mount = mount
-        self.firmware = normalise_firmware(firmware)
-        self.torque_limit = positive_or_none(torque_limit, "torque_limit")
-        self.vel_limit = positive_or_none(vel_limit, "vel_limit")
+        firmware = normalise_firmware(firmware)
+        super().__init__(node_id, mount, torque_limit=torque_limit, vel_limit=vel_limit)
+        self.firmware = firmware
         self.encoder_cyclic = encoder_cyclic
         self.torques_cyclic = torques_cyclic
-        self.feedback = WheelFeedback()
-        self.mode: str | None = None
-        self.rejected: Counter[str] = Counter()
         self.heartbeat: Heartbeat | HeartbeatV05 | None = None
         self.torque_target = math.nan  # motor N m, from Get_Torques
         # Error detail from explicit requests; cleared by an error-free heartbeat.
@@ -118,15 +110,7 @@ class OdriveHost:
     def rx_filters(self) -> list[dict[str, int | bool]]:
         return [{"can_id": self.node_id << 5, "can_mask": NODE_MASK, "extended": False}]
 
-    def _reject(self, reason: str) -> bool:
-        self.rejected[reason] += 1
-        return False
-
-    def handle(self, msg: can.Message) -> bool:
-        if msg.is_error_frame:
-            return self._reject("error_frame")
-        if msg.is_extended_id:
-            return self._reject("extended_id")
+    def _decode(self, msg: can.Message) -> bool:
         arb = msg.arbitration_id
         if (arb >> 5) != self.node_id:
             return self._reject("other_node")
@@ -216,9 +200,6 @@ class OdriveHost:
                 names.append("CONTROLLER_ERROR")
         return names
 
-    def is_armed(self) -> bool:
-        return self.feedback.armed
-
     @property
     def rebooted(self) -> bool:
         """An ODrive sends no boot-up message: a reboot shows only as IDLE without an error."""
@@ -289,10 +270,7 @@ class OdriveHost:
         ]
 
     def command_frames(self, value: float) -> list[can.Message]:
-        mode = self.mode
-        if mode is None:
-            raise DriverError(f"node {self.node_id}: command before arm_frames() chose a mode")
-        motor = motor_setpoint(self.mount, mode, value, self.torque_limit, self.vel_limit)
+        mode, motor = self._setpoint(value)
         if mode == "torque":
             return [make_frame(self.node_id, CMD_SET_INPUT_TORQUE, encode_set_input_torque(motor))]
         return [make_frame(self.node_id, CMD_SET_INPUT_VEL, F32X2.pack(f32(motor), 0.0))]
