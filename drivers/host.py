@@ -7,6 +7,7 @@ standard frames it is handed, the receive filters, the arming and command frames
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 
 import can
@@ -49,6 +50,16 @@ class HostBase:
     def _reject(self, reason: str) -> bool:
         self.rejected[reason] += 1
         return False
+
+    def _accept(self, **wheel_values: float) -> bool:
+        """Store decoded feedback (``angle``, ``speed``, ``torque``, wheel units) unless one is
+        not finite: then nothing is stored and the frame is refused (``nonfinite``). Checked
+        after conversion, as a huge finite value can still overflow through the gear."""
+        if not all(math.isfinite(v) for v in wheel_values.values()):
+            return self._reject("nonfinite")
+        for name, value in wheel_values.items():
+            setattr(self.feedback, name, value)
+        return True
 
     def is_armed(self) -> bool:
         return self.feedback.armed

@@ -263,13 +263,9 @@ class Cia402Host(HostBase):
             if len(data) != self._tpdo2_size:
                 return self._reject("dlc")
             velocity, torque = self._tpdo2_unpack(data)
-            speed = self.mount.wheel_speed(self.scaling.turns_per_s(velocity))
-            wheel_torque = self.mount.wheel_torque(self.scaling.torque_nm(torque))
-            if not (math.isfinite(speed) and math.isfinite(wheel_torque)):
-                return self._reject("nonfinite")
-            fb = self.feedback
-            fb.speed = speed
-            fb.torque = wheel_torque
+            if not self._accept(speed=self.mount.wheel_speed(self.scaling.turns_per_s(velocity)),
+                                torque=self.mount.wheel_torque(self.scaling.torque_nm(torque))):
+                return False
             self._tpdo2_at = msg.timestamp
             self._update_stamp()
             return True

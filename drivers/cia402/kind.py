@@ -13,19 +13,8 @@ from typing import Any, ClassVar
 
 import can
 
-from ..registry import (
-    Command,
-    CommandFrameError,
-    DeviceSettings,
-    DriverKind,
-    Heard,
-    HostLimits,
-    Listener,
-    Traffic,
-    Wheel,
-    WheelConfigError,
-    WheelField,
-)
+from .. import registry
+from ..registry import DeviceSettings, DriverKind, Traffic, Wheel
 from . import (
     CANOPEN_BUS_IDS,
     CANOPEN_NODE_CODES,
@@ -86,7 +75,7 @@ class _EmcySeen:
     recent: list[Emcy] = field(default_factory=list)
 
 
-class _Listener(Listener):
+class _Listener(registry.Listener):
     """CANopen nodes by their heartbeat (``0x700 + node``, 1 byte: an NMT state, or 0x00 for
     the boot-up message); their EMCY (``0x080 + node``, 8 bytes) decoded."""
 
@@ -122,7 +111,7 @@ class _Listener(Listener):
         return set(CANOPEN_BUS_IDS) if self.nodes or self.configured else set()
 
     def heard(self, duration: float, taken: set[int],
-              ids: Counter[tuple[int, bool]]) -> list[Heard]:
+              ids: Counter[tuple[int, bool]]) -> list[registry.Heard]:
         out = []
         for node_id in sorted(self.nodes):
             c = self.nodes[node_id]
@@ -153,7 +142,7 @@ class _Listener(Listener):
                     f"heartbeat {d['heartbeat_hz'] or 0.0:.0f} Hz, "
                     f"TPDO {d['tpdo_hz'] or 0.0:.0f} Hz")
             owned = {code + node_id for code in CANOPEN_NODE_CODES}
-            out.append(Heard(node_id, d, line, owned))
+            out.append(registry.Heard(node_id, d, line, owned))
         return out
 
 
@@ -170,15 +159,15 @@ class Cia402Kind(DriverKind):
     protocol = "CANopen"
     node_ids = (NODE_ID_MIN, NODE_ID_MAX)
     census_order = 100  # heartbeats are certain: before ODrive's overlapping ids
-    fields: ClassVar[Mapping[str, WheelField]] = {
-        "increments_per_rev": WheelField(
+    fields: ClassVar[Mapping[str, registry.WheelField]] = {
+        "increments_per_rev": registry.WheelField(
             "float", "CiA 402: 0x6064 position increments per motor turn", _positive_number),
-        "velocity_units_per_rev_s": WheelField(
+        "velocity_units_per_rev_s": registry.WheelField(
             "float", "CiA 402: 0x606C/0x60FF units per motor turn/s (60 = rpm)",
             _positive_number),
-        "rated_torque_mnm": WheelField(
+        "rated_torque_mnm": registry.WheelField(
             "float", "CiA 402: 0x6076 motor rated torque [mN m]", _positive_number),
-        "heartbeat_ms": WheelField(
+        "heartbeat_ms": registry.WheelField(
             "int", "CiA 402: producer heartbeat time the bridge writes to 0x1017 [ms] "
             f"(default {DEFAULT_HEARTBEAT_MS})", _heartbeat_range),
     }
@@ -191,8 +180,8 @@ class Cia402Kind(DriverKind):
         super().parse(wheel, base_dir)
         for key in self._required:
             if wheel.get(key) is None:
-                raise WheelConfigError(key, f"required for a cia402 wheel "
-                                       f"({self.fields[key].doc})")
+                raise registry.WheelConfigError(key, f"required for a cia402 wheel "
+                                                f"({self.fields[key].doc})")
         hb = wheel.get("heartbeat_ms")
         return Cia402Params(
             Cia402Scaling(wheel["increments_per_rev"], wheel["velocity_units_per_rev_s"],
@@ -200,7 +189,7 @@ class Cia402Kind(DriverKind):
             DEFAULT_HEARTBEAT_MS if hb is None else int(hb),
         )
 
-    def make_host(self, wheel: Wheel, limits: HostLimits) -> Cia402Host:
+    def make_host(self, wheel: Wheel, limits: registry.HostLimits) -> Cia402Host:
         """``answer_timeout``: each SDO of the bring-up may take it (at least 50 ms), the
         heartbeat twice it (at least three producer times); the 402 phase of the bring-up
         half of ``arm_timeout``, at least 0.5 s."""
@@ -271,7 +260,7 @@ class Cia402Kind(DriverKind):
         return [Traffic("SYNC", "sync", len(m.data), 1 / period) for m in self.cycle_frames(wheels)]
 
     def decode_command(self, wheels: Sequence[Wheel], arbitration_id: int,
-                       data: bytes) -> Command | None:
+                       data: bytes) -> registry.Command | None:
         """RPDO1 (controlword + target torque per mille, 4 bytes, or + target velocity, 6
         bytes, as the bridge maps it) and expedited SDO downloads of 0x6071 / 0x60FF, of the
         configured nodes (whose units are known)."""
@@ -282,33 +271,34 @@ class Cia402Kind(DriverKind):
         s: Cia402Scaling = wheel.params.scaling
         if arbitration_id == COB_RPDO[0] + node:
             if len(data) == RPDO1_TORQUE.size:
-                return Command(node, "torque", s.torque_nm(RPDO1_TORQUE.unpack(data)[1]),
-                               "cia402 rpdo1", resolution=s.torque_nm(1))
+                return registry.Command(node, "torque", s.torque_nm(RPDO1_TORQUE.unpack(data)[1]),
+                                        "cia402 rpdo1", resolution=s.torque_nm(1))
             if len(data) == RPDO1_VELOCITY.size:
-                return Command(node, "velocity",
-                               s.turns_per_s(RPDO1_VELOCITY.unpack(data)[1]) * _TURN,
-                               "cia402 rpdo1", resolution=s.turns_per_s(1) * _TURN)
-            raise CommandFrameError(f"RPDO1 of node {node}: {len(data)} bytes", "cia402 rpdo1")
+                return registry.Command(node, "velocity",
+                                        s.turns_per_s(RPDO1_VELOCITY.unpack(data)[1]) * _TURN,
+                                        "cia402 rpdo1", resolution=s.turns_per_s(1) * _TURN)
+            raise registry.CommandFrameError(f"RPDO1 of node {node}: {len(data)} bytes",
+                                             "cia402 rpdo1")
         if arbitration_id != COB_SDO_REQUEST + node:
             return None
         try:
             sdo = decode_sdo(data)
         except ValueError as e:
-            raise CommandFrameError(str(e), "cia402 sdo target") from None
+            raise registry.CommandFrameError(str(e), "cia402 sdo target") from None
         if sdo.command != SDO_CCS_DOWNLOAD or sdo.index not in (OD_TARGET_TORQUE,
                                                                  OD_TARGET_VELOCITY):
             return None
         if sdo.index == OD_TARGET_TORQUE:
             if len(sdo.data) != _I16.size:
-                raise CommandFrameError(f"0x6071 download of node {node}: {len(sdo.data)} bytes",
-                                        "cia402 sdo target")
-            return Command(node, "torque", s.torque_nm(_I16.unpack(sdo.data)[0]),
-                           "cia402 sdo target")
-        if len(sdo.data) != _I32.size:
-            raise CommandFrameError(f"0x60FF download of node {node}: {len(sdo.data)} bytes",
+                raise registry.CommandFrameError(
+                    f"0x6071 download of node {node}: {len(sdo.data)} bytes", "cia402 sdo target")
+            return registry.Command(node, "torque", s.torque_nm(_I16.unpack(sdo.data)[0]),
                                     "cia402 sdo target")
-        return Command(node, "velocity", s.turns_per_s(_I32.unpack(sdo.data)[0]) * _TURN,
-                       "cia402 sdo target")
+        if len(sdo.data) != _I32.size:
+            raise registry.CommandFrameError(
+                f"0x60FF download of node {node}: {len(sdo.data)} bytes", "cia402 sdo target")
+        return registry.Command(node, "velocity", s.turns_per_s(_I32.unpack(sdo.data)[0]) * _TURN,
+                                "cia402 sdo target")
 
     def listener(self, configured: Mapping[int, str],
                  wheels: Sequence[Wheel] = ()) -> _Listener:

@@ -103,18 +103,16 @@ class DbcHost(HostBase):
                 angle = self.mount.wheel_angle(float(values[pos.signal]) / pos.per_unit)
             if name == vel.message:
                 speed = self.mount.wheel_speed(float(values[vel.signal]) / vel.per_unit)
-            if not (math.isfinite(angle) and math.isfinite(speed)):
-                return self._reject("nonfinite")
-            fb.angle, fb.speed = angle, speed
+            if not self._accept(angle=angle, speed=speed):
+                return False
             if name == pos.message:
                 fb.stamp = msg.timestamp
             used = True
         tq = m.feedback.get("torque")
         if tq is not None and name == tq.message:
             torque = self.mount.wheel_torque(float(values[tq.signal]) / tq.per_unit)
-            if not math.isfinite(torque):
-                return self._reject("nonfinite")
-            fb.torque = torque
+            if not self._accept(torque=torque):
+                return False
             if tq.target is not None:
                 self.torque_target = float(values[tq.target]) / tq.per_unit
             used = True

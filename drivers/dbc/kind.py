@@ -11,18 +11,8 @@ from typing import Any, ClassVar
 
 import can
 
-from ..registry import (
-    Command,
-    DeviceSettings,
-    DriverKind,
-    Heard,
-    HostLimits,
-    Listener,
-    Traffic,
-    Wheel,
-    WheelConfigError,
-    WheelField,
-)
+from .. import registry
+from ..registry import DeviceSettings, DriverKind, Traffic, Wheel
 from .device import DbcDevice
 from .host import DbcCodec, DbcHost
 from .mapping import DbcMapping, check_command_range, load_mapping
@@ -30,7 +20,7 @@ from .mapping import DbcMapping, check_command_range, load_mapping
 _TURN = 2.0 * math.pi
 
 
-class _Listener(Listener):
+class _Listener(registry.Listener):
     """The configured DBC nodes, by their state message."""
 
     def __init__(self, configured: Mapping[int, str], wheels: Sequence[Wheel]) -> None:
@@ -52,7 +42,7 @@ class _Listener(Listener):
         return True
 
     def heard(self, duration: float, taken: set[int],
-              ids: Counter[tuple[int, bool]]) -> list[Heard]:
+              ids: Counter[tuple[int, bool]]) -> list[registry.Heard]:
         out = []
         for node, (count, state) in sorted(self.seen.items()):
             codec = self.codecs[node]
@@ -60,7 +50,7 @@ class _Listener(Listener):
             d = {"node_id": node, "protocol": "dbc", "configured_as": self.configured.get(node),
                  "dbc": codec.m.path.name, "state": state, "heartbeat_hz": hz}
             line = f"node {node:2d}: DBC {codec.m.path.name}, state {state}; heartbeat {hz:.0f} Hz"
-            out.append(Heard(node, d, line, set(codec.ids())))
+            out.append(registry.Heard(node, d, line, set(codec.ids())))
         return out
 
 
@@ -68,25 +58,26 @@ class DbcKind(DriverKind):
     name = "dbc"
     protocol = "DBC"
     census_order = 150  # configured nodes only: before the protocols that guess
-    fields: ClassVar[Mapping[str, WheelField]] = {
-        "dbc": WheelField("str", "dbc: the DBC file describing the driver (relative to the "
-                          "robot file)"),
-        "mapping": WheelField("mapping", "dbc: which messages and signals are what "
-                              "(drivers/dbc/mapping.py)"),
+    fields: ClassVar[Mapping[str, registry.WheelField]] = {
+        "dbc": registry.WheelField("str", "dbc: the DBC file describing the driver (relative "
+                                   "to the robot file)"),
+        "mapping": registry.WheelField("mapping", "dbc: which messages and signals are what "
+                                       "(drivers/dbc/mapping.py)"),
     }
 
     def parse(self, wheel: Mapping[str, Any], base_dir: str | None = None) -> DbcMapping:
         m = load_mapping(wheel.get("dbc"), wheel.get("mapping"), base_dir)
         top = m.max_node()
         if not 0 <= wheel["node_id"] <= top:
-            raise WheelConfigError("node_id", f"{m.path.name} with node_id_shift {m.shift}: "
-                                   f"node ids are 0..{top} (11-bit ids), got {wheel['node_id']}")
+            raise registry.WheelConfigError(
+                "node_id", f"{m.path.name} with node_id_shift {m.shift}: node ids are 0..{top} "
+                f"(11-bit ids), got {wheel['node_id']}")
         return m
 
-    def check(self, wheel: Wheel, limits: HostLimits) -> None:
+    def check(self, wheel: Wheel, limits: registry.HostLimits) -> None:
         check_command_range(wheel.params, limits.torque_nm, limits.turns_per_s)
 
-    def make_host(self, wheel: Wheel, limits: HostLimits) -> DbcHost:
+    def make_host(self, wheel: Wheel, limits: registry.HostLimits) -> DbcHost:
         return DbcHost(wheel.params, wheel.node_id, wheel.mount, torque_limit=limits.torque_nm,
                        vel_limit=limits.turns_per_s)
 
@@ -104,7 +95,7 @@ class DbcKind(DriverKind):
                 for i, name in codec.ids().items()}
 
     def decode_command(self, wheels: Sequence[Wheel], arbitration_id: int,
-                       data: bytes) -> Command | None:
+                       data: bytes) -> registry.Command | None:
         for w in wheels:
             codec = DbcCodec(w.params, w.node_id)
             msg = codec.message_at(arbitration_id)
@@ -120,7 +111,7 @@ class DbcKind(DriverKind):
                 value = float(msg.decode(data, decode_choices=False)[sm.signal]) / sm.per_unit
                 what = "torque" if mode == "torque" else "velocity"
                 si = value if mode == "torque" else value * _TURN
-                return Command(w.node_id, what, si, f"dbc {mode}")
+                return registry.Command(w.node_id, what, si, f"dbc {mode}")
         return None
 
     def streams(self, wheel: Wheel, settings: DeviceSettings, mode: str) -> list[Traffic]:

@@ -12,38 +12,9 @@ if TYPE_CHECKING:
     from drivers.base import DriverDevice, DriverHost
 
 from ..wire import RATE_EPS, CodecError, clamp
+from . import protocol
 from .host import OdriveHost
 from .protocol import (
-    AXIS_ERROR_05_CONTROLLER_FAILED,
-    AXIS_ERROR_05_ESTOP_REQUESTED,
-    AXIS_ERROR_05_WATCHDOG_TIMER_EXPIRED,
-    AXIS_STATE_CLOSED_LOOP_CONTROL,
-    AXIS_STATE_IDLE,
-    CMD_CLEAR_ERRORS,
-    CMD_ESTOP,
-    CMD_GET_CONTROLLER_ERROR,
-    CMD_GET_ENCODER_ERROR,
-    CMD_GET_ENCODER_ESTIMATES,
-    CMD_GET_ERROR,
-    CMD_GET_MOTOR_ERROR,
-    CMD_GET_TORQUES,
-    CMD_HEARTBEAT,
-    CMD_MASK,
-    CMD_SET_AXIS_STATE,
-    CMD_SET_CONTROLLER_MODE,
-    CMD_SET_INPUT_TORQUE,
-    CMD_SET_INPUT_VEL,
-    CONTROL_MODE_POSITION,
-    CONTROL_MODE_TORQUE,
-    CONTROL_MODE_VELOCITY,
-    CONTROLLER_ERROR_05_OVERSPEED,
-    ERROR_ESTOP_REQUESTED,
-    ERROR_VELOCITY_LIMIT_VIOLATION,
-    ERROR_WATCHDOG_TIMER_EXPIRED,
-    INPUT_MODE_PASSTHROUGH,
-    PROCEDURE_RESULT_BUSY,
-    PROCEDURE_RESULT_DISARMED,
-    PROCEDURE_RESULT_SUCCESS,
     axis_state_name,
     check_node_id,
     decode_set_axis_state,
@@ -61,13 +32,21 @@ from .protocol import (
     normalise_firmware,
 )
 
+__all__ = [
+    "DEFAULT_INJECTED_ERROR",
+    "OdriveDevice",
+]
+
 # What the fault injector raises when no code is given: 0.6 DRV_FAULT, 0.5 MOTOR_FAILED.
 DEFAULT_INJECTED_ERROR = {"0.6": 0x00000020, "0.5": 0x00000040}
 
 
-_GET_COMMANDS_06 = frozenset({CMD_GET_ERROR, CMD_GET_ENCODER_ESTIMATES, CMD_GET_TORQUES})
+_GET_COMMANDS_06 = frozenset(
+    {protocol.CMD_GET_ERROR, protocol.CMD_GET_ENCODER_ESTIMATES, protocol.CMD_GET_TORQUES}
+)
 _GET_COMMANDS_05 = frozenset(
-    {CMD_GET_MOTOR_ERROR, CMD_GET_ENCODER_ERROR, CMD_GET_ENCODER_ESTIMATES}
+    {protocol.CMD_GET_MOTOR_ERROR, protocol.CMD_GET_ENCODER_ERROR,
+     protocol.CMD_GET_ENCODER_ESTIMATES}
 )
 
 
@@ -145,13 +124,13 @@ class OdriveDevice:
         self._power_on()
 
     def _power_on(self) -> None:
-        self.axis_state = AXIS_STATE_IDLE
-        self.control_mode = CONTROL_MODE_POSITION  # the firmware's default
-        self.input_mode = INPUT_MODE_PASSTHROUGH
+        self.axis_state = protocol.AXIS_STATE_IDLE
+        self.control_mode = protocol.CONTROL_MODE_POSITION  # the firmware's default
+        self.input_mode = protocol.INPUT_MODE_PASSTHROUGH
         self.input_torque = 0.0
         self.input_vel = 0.0
         self.input_torque_ff = 0.0
-        self.procedure_result = PROCEDURE_RESULT_SUCCESS
+        self.procedure_result = protocol.PROCEDURE_RESULT_SUCCESS
         self.active_errors = 0  # 0.6 active_errors
         self.disarm_reason = 0  # 0.6 disarm_reason
         self.axis_error = 0  # 0.5 axis.error
@@ -159,9 +138,7 @@ class OdriveDevice:
         self.encoder_error = 0  # 0.5 encoder.error
         self.controller_error = 0  # 0.5 controller.error
         self._last_feed: float | None = None
-        self._last_heartbeat: float | None = None
-        self._last_encoder: float | None = None
-        self._last_torques: float | None = None
+        self._last_sent: dict[int, float] = {}  # cyclic command -> when it was last sent
 
     # -- fault injection -------------------------------------------------------------------
 
@@ -182,15 +159,19 @@ class OdriveDevice:
 
     def watchdog_expired(self) -> bool:
         """True while WATCHDOG_TIMER_EXPIRED is latched."""
-        bit = ERROR_WATCHDOG_TIMER_EXPIRED if self._v06 else AXIS_ERROR_05_WATCHDOG_TIMER_EXPIRED
-        return bool(self.heartbeat_error & bit)
+        return bool(self.heartbeat_error & self._watchdog_bit())
+
+    def _watchdog_bit(self) -> int:
+        if self._v06:
+            return protocol.ERROR_WATCHDOG_TIMER_EXPIRED
+        return protocol.AXIS_ERROR_05_WATCHDOG_TIMER_EXPIRED
 
     def watchdog_text(self) -> str:
         return f"watchdog expired (nothing received for {self.watchdog_timeout_s:g} s): disarmed"
 
     def active(self) -> bool:
         """True in closed loop."""
-        return self.axis_state == AXIS_STATE_CLOSED_LOOP_CONTROL
+        return self.axis_state == protocol.AXIS_STATE_CLOSED_LOOP_CONTROL
 
     def status(self) -> dict[str, Any]:
         return {"axis_state": axis_state_name(self.axis_state)}
@@ -217,35 +198,35 @@ class OdriveDevice:
     def _fault(self, bits: int, controller_bits: int = 0) -> None:
         if self._v06:
             self.active_errors |= bits
-            if self.axis_state == AXIS_STATE_CLOSED_LOOP_CONTROL:
+            if self.axis_state == protocol.AXIS_STATE_CLOSED_LOOP_CONTROL:
                 self.disarm_reason |= bits
-                self.procedure_result = PROCEDURE_RESULT_DISARMED
+                self.procedure_result = protocol.PROCEDURE_RESULT_DISARMED
         else:
             self.axis_error |= bits
             self.controller_error |= controller_bits
-        self.axis_state = AXIS_STATE_IDLE
+        self.axis_state = protocol.AXIS_STATE_IDLE
 
     def _clear_errors(self) -> None:
         self.active_errors = self.disarm_reason = 0
         self.axis_error = self.motor_error = self.encoder_error = self.controller_error = 0
-        if self.axis_state != AXIS_STATE_CLOSED_LOOP_CONTROL:
-            self.procedure_result = PROCEDURE_RESULT_SUCCESS
+        if self.axis_state != protocol.AXIS_STATE_CLOSED_LOOP_CONTROL:
+            self.procedure_result = protocol.PROCEDURE_RESULT_SUCCESS
 
     def _request_state(self, state: int, now: float) -> None:
-        if state == AXIS_STATE_CLOSED_LOOP_CONTROL:
+        if state == protocol.AXIS_STATE_CLOSED_LOOP_CONTROL:
             if self.has_error():
                 # Refused: the axis stays disarmed and the error stays visible; 0.6 also
                 # reports the failed procedure.
-                self.axis_state = AXIS_STATE_IDLE
+                self.axis_state = protocol.AXIS_STATE_IDLE
                 if self._v06:
-                    self.procedure_result = PROCEDURE_RESULT_DISARMED
+                    self.procedure_result = protocol.PROCEDURE_RESULT_DISARMED
                 return
-            self.axis_state = AXIS_STATE_CLOSED_LOOP_CONTROL
-            self.procedure_result = PROCEDURE_RESULT_BUSY  # as 0.6.11+ reports closed loop
+            self.axis_state = protocol.AXIS_STATE_CLOSED_LOOP_CONTROL
+            self.procedure_result = protocol.PROCEDURE_RESULT_BUSY  # as 0.6.11+ reports closed loop
             self._last_feed = now  # the firmware feeds the watchdog on entering closed loop
         else:
-            self.axis_state = AXIS_STATE_IDLE
-            self.procedure_result = PROCEDURE_RESULT_SUCCESS
+            self.axis_state = protocol.AXIS_STATE_IDLE
+            self.procedure_result = protocol.PROCEDURE_RESULT_SUCCESS
 
     # -- bus -------------------------------------------------------------------------------
 
@@ -257,36 +238,38 @@ class OdriveDevice:
             return []
         # Like the firmware, any frame that reaches the axis feeds the watchdog, requests too.
         self._last_feed = now
-        cmd = arb & CMD_MASK
+        cmd = arb & protocol.CMD_MASK
         data = msg.data
         # 0.5.x answers Get_Controller_Error whatever the frame (no RTR / DLC check there).
-        if self._is_request(msg, cmd) or (cmd == CMD_GET_CONTROLLER_ERROR and not self._v06):
+        answer_any = cmd == protocol.CMD_GET_CONTROLLER_ERROR and not self._v06
+        if self._is_request(msg, cmd) or answer_any:
             reply = self._answer(cmd, now)
             return [reply] if reply is not None and not self.silent else []
         if msg.is_remote_frame:
             self.ignored["rtr"] += 1
             return []
         try:
-            if cmd == CMD_SET_INPUT_TORQUE:
+            if cmd == protocol.CMD_SET_INPUT_TORQUE:
                 torque = decode_set_input_torque(data)
                 if math.isfinite(torque):
                     self.input_torque = torque
                 else:
                     self.ignored["nonfinite"] += 1
-            elif cmd == CMD_SET_INPUT_VEL:
+            elif cmd == protocol.CMD_SET_INPUT_VEL:
                 vel, ff = decode_set_input_vel(data)
                 if math.isfinite(vel) and math.isfinite(ff):
                     self.input_vel, self.input_torque_ff = vel, ff
                 else:
                     self.ignored["nonfinite"] += 1
-            elif cmd == CMD_SET_AXIS_STATE:
+            elif cmd == protocol.CMD_SET_AXIS_STATE:
                 self._request_state(decode_set_axis_state(data), now)
-            elif cmd == CMD_SET_CONTROLLER_MODE:
+            elif cmd == protocol.CMD_SET_CONTROLLER_MODE:
                 self.control_mode, self.input_mode = decode_set_controller_mode(data)
-            elif cmd == CMD_CLEAR_ERRORS:
+            elif cmd == protocol.CMD_CLEAR_ERRORS:
                 self._clear_errors()
-            elif cmd == CMD_ESTOP:
-                self._fault(ERROR_ESTOP_REQUESTED if self._v06 else AXIS_ERROR_05_ESTOP_REQUESTED)
+            elif cmd == protocol.CMD_ESTOP:
+                self._fault(protocol.ERROR_ESTOP_REQUESTED if self._v06
+                            else protocol.AXIS_ERROR_05_ESTOP_REQUESTED)
             else:
                 self.ignored["unhandled"] += 1
         except CodecError:
@@ -302,20 +285,20 @@ class OdriveDevice:
 
     def _answer(self, cmd: int, now: float) -> can.Message | None:
         n = self.node_id
-        if cmd == CMD_GET_ENCODER_ESTIMATES:
+        if cmd == protocol.CMD_GET_ENCODER_ESTIMATES:
             return make_frame(n, cmd, self._encoder_payload(), timestamp=now)
         if self._v06:
-            if cmd == CMD_GET_ERROR:
+            if cmd == protocol.CMD_GET_ERROR:
                 payload = encode_get_error(self.active_errors, self.disarm_reason)
                 return make_frame(n, cmd, payload, timestamp=now)
-            if cmd == CMD_GET_TORQUES:
+            if cmd == protocol.CMD_GET_TORQUES:
                 return make_frame(n, cmd, self._torques_payload(), timestamp=now)
             return None
-        if cmd == CMD_GET_MOTOR_ERROR:
+        if cmd == protocol.CMD_GET_MOTOR_ERROR:
             return make_frame(n, cmd, encode_u64_error(self.motor_error), timestamp=now)
-        if cmd == CMD_GET_ENCODER_ERROR:
+        if cmd == protocol.CMD_GET_ENCODER_ERROR:
             return make_frame(n, cmd, encode_u32_error(self.encoder_error), timestamp=now)
-        if cmd == CMD_GET_CONTROLLER_ERROR:
+        if cmd == protocol.CMD_GET_CONTROLLER_ERROR:
             return make_frame(n, cmd, encode_u32_error(self.controller_error), timestamp=now)
         return None
 
@@ -343,7 +326,7 @@ class OdriveDevice:
         )
 
     def tick(self, now: float) -> list[can.Message]:
-        if self.axis_state == AXIS_STATE_CLOSED_LOOP_CONTROL:
+        if self.axis_state == protocol.AXIS_STATE_CLOSED_LOOP_CONTROL:
             self._check_watchdog(now)
             self._check_overspeed()
         elif not self._v06:
@@ -353,23 +336,16 @@ class OdriveDevice:
         out: list[can.Message] = []
         n = self.node_id
         # Rates as the firmware runs them: due when `now - last >= rate`, then last = now.
-        period = self.heartbeat_rate_ms * 1e-3
-        last = self._last_heartbeat
-        if period > 0 and (last is None or now - last >= period - RATE_EPS):
-            self._last_heartbeat = now
-            out.append(make_frame(n, CMD_HEARTBEAT, self._heartbeat_payload(), timestamp=now))
-        period = self.encoder_rate_ms * 1e-3
-        last = self._last_encoder
-        if period > 0 and (last is None or now - last >= period - RATE_EPS):
-            self._last_encoder = now
-            out.append(
-                make_frame(n, CMD_GET_ENCODER_ESTIMATES, self._encoder_payload(), timestamp=now)
-            )
-        period = self.torques_rate_ms * 1e-3
-        last = self._last_torques
-        if period > 0 and (last is None or now - last >= period - RATE_EPS):
-            self._last_torques = now
-            out.append(make_frame(n, CMD_GET_TORQUES, self._torques_payload(), timestamp=now))
+        for cmd, rate_ms, payload in (
+            (protocol.CMD_HEARTBEAT, self.heartbeat_rate_ms, self._heartbeat_payload),
+            (protocol.CMD_GET_ENCODER_ESTIMATES, self.encoder_rate_ms, self._encoder_payload),
+            (protocol.CMD_GET_TORQUES, self.torques_rate_ms, self._torques_payload),
+        ):
+            period = rate_ms * 1e-3
+            last = self._last_sent.get(cmd)
+            if period > 0 and (last is None or now - last >= period - RATE_EPS):
+                self._last_sent[cmd] = now
+                out.append(make_frame(n, cmd, payload(), timestamp=now))
         # Timers advance while silent, so that un-silencing does not burst.
         return [] if self.silent else out
 
@@ -377,9 +353,7 @@ class OdriveDevice:
         timeout = self.watchdog_timeout_s
         last = self._last_feed
         if timeout > 0 and last is not None and now - last > timeout:
-            self._fault(
-                ERROR_WATCHDOG_TIMER_EXPIRED if self._v06 else AXIS_ERROR_05_WATCHDOG_TIMER_EXPIRED
-            )
+            self._fault(self._watchdog_bit())
 
     def _check_overspeed(self) -> None:
         limit = self.vel_limit_turns_s
@@ -389,18 +363,19 @@ class OdriveDevice:
         if math.isfinite(vel) and abs(vel) <= self.vel_limit_tolerance * limit:
             return
         if self._v06:
-            self._fault(ERROR_VELOCITY_LIMIT_VIOLATION)
+            self._fault(protocol.ERROR_VELOCITY_LIMIT_VIOLATION)
         else:
-            self._fault(AXIS_ERROR_05_CONTROLLER_FAILED, CONTROLLER_ERROR_05_OVERSPEED)
+            self._fault(protocol.AXIS_ERROR_05_CONTROLLER_FAILED,
+                        protocol.CONTROLLER_ERROR_05_OVERSPEED)
 
     # -- physics interface -----------------------------------------------------------------
 
     def motor_command(self) -> tuple[str, float]:
-        if self.axis_state != AXIS_STATE_CLOSED_LOOP_CONTROL:
+        if self.axis_state != protocol.AXIS_STATE_CLOSED_LOOP_CONTROL:
             return ("idle", 0.0)
         mode = self.control_mode
         vel_limit = self.vel_limit_turns_s
-        if mode == CONTROL_MODE_TORQUE:
+        if mode == protocol.CONTROL_MODE_TORQUE:
             torque = self.input_torque
             vel = self.turns_per_s
             if math.isfinite(vel_limit) and math.isfinite(vel):
@@ -409,7 +384,7 @@ class OdriveDevice:
                 torque = clamp(torque, (-vel_limit - vel) * gain, (vel_limit - vel) * gain)
             limit = self.torque_limit_nm
             return ("torque", clamp(torque, -limit, limit))
-        if mode == CONTROL_MODE_VELOCITY:
+        if mode == protocol.CONTROL_MODE_VELOCITY:
             return ("velocity", clamp(self.input_vel, -vel_limit, vel_limit))
         return ("velocity", 0.0)  # voltage / position control: not emulated, held still
 

@@ -8,30 +8,8 @@ import can
 
 from ..base import WheelMount
 from ..host import MODES, HostBase
+from . import protocol
 from .protocol import (
-    AXIS_ERRORS_05,
-    AXIS_STATE_CLOSED_LOOP_CONTROL,
-    AXIS_STATE_IDLE,
-    CMD_CLEAR_ERRORS,
-    CMD_ESTOP,
-    CMD_GET_CONTROLLER_ERROR,
-    CMD_GET_ENCODER_ESTIMATES,
-    CMD_GET_ERROR,
-    CMD_GET_MOTOR_ERROR,
-    CMD_GET_TORQUES,
-    CMD_HEARTBEAT,
-    CMD_MASK,
-    CMD_SET_AXIS_STATE,
-    CMD_SET_CONTROLLER_MODE,
-    CMD_SET_INPUT_TORQUE,
-    CMD_SET_INPUT_VEL,
-    CONTROL_MODE_TORQUE,
-    CONTROL_MODE_VELOCITY,
-    CONTROLLER_ERRORS_05,
-    F32X2,
-    INPUT_MODE_PASSTHROUGH,
-    NODE_MASK,
-    ODRIVE_ERRORS,
     Heartbeat,
     HeartbeatV05,
     axis_state_name,
@@ -54,6 +32,12 @@ from .protocol import (
     make_request,
     normalise_firmware,
 )
+
+__all__ = [
+    "MODES",
+    "REORDER_WINDOW_S",
+    "OdriveHost",
+]
 
 REORDER_WINDOW_S = 1.0  # feedback older than the newest by less than this: out of order
 
@@ -103,12 +87,12 @@ class OdriveHost(HostBase):
         self.motor_error = 0  # 0.5 Get_Motor_Error
         self.controller_error = 0  # 0.5 Get_Controller_Error
         self._v06 = self.firmware == "0.6"
-        self._table = ODRIVE_ERRORS if self._v06 else AXIS_ERRORS_05
+        self._table = protocol.ODRIVE_ERRORS if self._v06 else protocol.AXIS_ERRORS_05
 
     # -- receiving -------------------------------------------------------------------------
 
     def rx_filters(self) -> list[dict[str, int | bool]]:
-        return [{"can_id": self.node_id << 5, "can_mask": NODE_MASK, "extended": False}]
+        return [{"can_id": self.node_id << 5, "can_mask": protocol.NODE_MASK, "extended": False}]
 
     def _decode(self, msg: can.Message) -> bool:
         arb = msg.arbitration_id
@@ -119,24 +103,18 @@ class OdriveHost(HostBase):
         data = msg.data
         if len(data) != 8:  # every feedback message is 8 bytes on both firmwares
             return self._reject("dlc")
-        cmd = arb & CMD_MASK
-        if cmd == CMD_GET_ENCODER_ESTIMATES:
+        cmd = arb & protocol.CMD_MASK
+        if cmd == protocol.CMD_GET_ENCODER_ESTIMATES:
             last = self.feedback.stamp
             if last is not None and 0.0 < last - msg.timestamp < REORDER_WINDOW_S:
                 return self._reject("out_of_order")
             pos, vel = decode_encoder_estimates(data)
-            mount = self.mount
-            angle = mount.wheel_angle(pos)
-            speed = mount.wheel_speed(vel)
-            # Checked after conversion: a huge finite f32 can still overflow through the gear.
-            if not (math.isfinite(angle) and math.isfinite(speed)):
-                return self._reject("nonfinite")
-            fb = self.feedback
-            fb.angle = angle
-            fb.speed = speed
-            fb.stamp = msg.timestamp
+            if not self._accept(angle=self.mount.wheel_angle(pos),
+                                speed=self.mount.wheel_speed(vel)):
+                return False
+            self.feedback.stamp = msg.timestamp
             return True
-        if cmd == CMD_HEARTBEAT:
+        if cmd == protocol.CMD_HEARTBEAT:
             last = self.feedback.heartbeat_stamp
             if last is not None and 0.0 < last - msg.timestamp < REORDER_WINDOW_S:
                 return self._reject("out_of_order")
@@ -146,24 +124,24 @@ class OdriveHost(HostBase):
             )
             return True
         if self._v06:
-            if cmd == CMD_GET_TORQUES:
+            if cmd == protocol.CMD_GET_TORQUES:
                 target, estimate = decode_torques(data)
-                torque = self.mount.wheel_torque(estimate)
-                if not (math.isfinite(target) and math.isfinite(torque)):
+                if not math.isfinite(target):
                     return self._reject("nonfinite")
+                if not self._accept(torque=self.mount.wheel_torque(estimate)):
+                    return False
                 self.torque_target = target
-                self.feedback.torque = torque
                 return True
-            if cmd == CMD_GET_ERROR:
+            if cmd == protocol.CMD_GET_ERROR:
                 self.active_errors, self.disarm_reason = decode_get_error(data)
                 self.feedback.errors = self._error_list()
                 return True
         else:
-            if cmd == CMD_GET_MOTOR_ERROR:
+            if cmd == protocol.CMD_GET_MOTOR_ERROR:
                 self.motor_error = decode_u64_error(data)
                 self.feedback.errors = self._error_list()
                 return True
-            if cmd == CMD_GET_CONTROLLER_ERROR:
+            if cmd == protocol.CMD_GET_CONTROLLER_ERROR:
                 self.controller_error = decode_u32_error(data)
                 self.feedback.errors = self._error_list()
                 return True
@@ -174,7 +152,7 @@ class OdriveHost(HostBase):
         fb = self.feedback
         fb.heartbeat_stamp = stamp
         fb.state = axis_state_name(hb.axis_state)
-        fb.armed = hb.axis_state == AXIS_STATE_CLOSED_LOOP_CONTROL and hb.axis_error == 0
+        fb.armed = hb.axis_state == protocol.AXIS_STATE_CLOSED_LOOP_CONTROL and hb.axis_error == 0
         clean = hb.axis_error == 0
         if isinstance(hb, HeartbeatV05):
             clean = clean and not (
@@ -195,7 +173,7 @@ class OdriveHost(HostBase):
             if hb.encoder_error_flag:
                 names.append("ENCODER_ERROR")
             if self.controller_error:
-                names.extend(error_names(self.controller_error, CONTROLLER_ERRORS_05))
+                names.extend(error_names(self.controller_error, protocol.CONTROLLER_ERRORS_05))
             elif hb.controller_error_flag:
                 names.append("CONTROLLER_ERROR")
         return names
@@ -227,7 +205,7 @@ class OdriveHost(HostBase):
             if flags and flags.encoder_error_flag:
                 parts.append("encoder error")
             if self.controller_error:
-                names = "|".join(error_names(self.controller_error, CONTROLLER_ERRORS_05))
+                names = "|".join(error_names(self.controller_error, protocol.CONTROLLER_ERRORS_05))
                 parts.append(f"controller error 0x{self.controller_error:08X} {names}")
             elif flags and flags.controller_error_flag:
                 parts.append("controller error")
@@ -242,8 +220,11 @@ class OdriveHost(HostBase):
 
     def _zero_command(self, mode: str) -> can.Message:
         if mode == "torque":
-            return make_frame(self.node_id, CMD_SET_INPUT_TORQUE, encode_set_input_torque(0.0))
-        return make_frame(self.node_id, CMD_SET_INPUT_VEL, encode_set_input_vel(0.0, 0.0))
+            return self._frame(protocol.CMD_SET_INPUT_TORQUE, encode_set_input_torque(0.0))
+        return self._frame(protocol.CMD_SET_INPUT_VEL, encode_set_input_vel(0.0, 0.0))
+
+    def _frame(self, cmd: int, data: bytes = b"") -> can.Message:
+        return make_frame(self.node_id, cmd, data)
 
     def arm_frames(self, mode: str) -> list[can.Message]:
         """Clear_Errors, Set_Controller_Mode(mode, passthrough), a zero command, closed loop.
@@ -254,51 +235,48 @@ class OdriveHost(HostBase):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
-        n = self.node_id
-        control = CONTROL_MODE_TORQUE if mode == "torque" else CONTROL_MODE_VELOCITY
+        control = {"torque": protocol.CONTROL_MODE_TORQUE,
+                   "velocity": protocol.CONTROL_MODE_VELOCITY}[mode]
         return [
-            make_frame(n, CMD_CLEAR_ERRORS, encode_clear_errors(self.firmware)),
-            make_frame(
-                n,
-                CMD_SET_CONTROLLER_MODE,
-                encode_set_controller_mode(control, INPUT_MODE_PASSTHROUGH),
-            ),
+            self._frame(protocol.CMD_CLEAR_ERRORS, encode_clear_errors(self.firmware)),
+            self._frame(protocol.CMD_SET_CONTROLLER_MODE,
+                        encode_set_controller_mode(control, protocol.INPUT_MODE_PASSTHROUGH)),
             self._zero_command(mode),
-            make_frame(
-                n, CMD_SET_AXIS_STATE, encode_set_axis_state(AXIS_STATE_CLOSED_LOOP_CONTROL)
-            ),
+            self._frame(protocol.CMD_SET_AXIS_STATE,
+                        encode_set_axis_state(protocol.AXIS_STATE_CLOSED_LOOP_CONTROL)),
         ]
 
     def command_frames(self, value: float) -> list[can.Message]:
         mode, motor = self._setpoint(value)
         if mode == "torque":
-            return [make_frame(self.node_id, CMD_SET_INPUT_TORQUE, encode_set_input_torque(motor))]
-        return [make_frame(self.node_id, CMD_SET_INPUT_VEL, F32X2.pack(f32(motor), 0.0))]
+            return [self._frame(protocol.CMD_SET_INPUT_TORQUE, encode_set_input_torque(motor))]
+        return [self._frame(protocol.CMD_SET_INPUT_VEL, protocol.F32X2.pack(f32(motor), 0.0))]
 
     def disarm_frames(self) -> list[can.Message]:
         """Zero command (both kinds when no mode was chosen yet), then Set_Axis_State IDLE."""
         zeros = [self._zero_command(m) for m in ((self.mode,) if self.mode else MODES)]
-        idle = make_frame(self.node_id, CMD_SET_AXIS_STATE, encode_set_axis_state(AXIS_STATE_IDLE))
+        idle = self._frame(protocol.CMD_SET_AXIS_STATE,
+                           encode_set_axis_state(protocol.AXIS_STATE_IDLE))
         return [*zeros, idle]
 
     def estop_frames(self) -> list[can.Message]:
         """Estop: the ODrive disarms and latches ESTOP_REQUESTED until Clear_Errors."""
-        return [make_frame(self.node_id, CMD_ESTOP)]
+        return [self._frame(protocol.CMD_ESTOP)]
 
     def request_frames(self) -> list[can.Message]:
         """RTR requests for the feedback this ODrive is not configured to send cyclically."""
         out: list[can.Message] = []
         if not self.encoder_cyclic:
-            out.append(make_request(self.node_id, CMD_GET_ENCODER_ESTIMATES))
+            out.append(make_request(self.node_id, protocol.CMD_GET_ENCODER_ESTIMATES))
         if self._v06 and not self.torques_cyclic:
-            out.append(make_request(self.node_id, CMD_GET_TORQUES))
+            out.append(make_request(self.node_id, protocol.CMD_GET_TORQUES))
         return out
 
     def error_request_frames(self) -> list[can.Message]:
         """RTR requests for error detail: Get_Error (0.6) or motor + controller error (0.5)."""
         if self._v06:
-            return [make_request(self.node_id, CMD_GET_ERROR)]
+            return [make_request(self.node_id, protocol.CMD_GET_ERROR)]
         return [
-            make_request(self.node_id, CMD_GET_MOTOR_ERROR),
-            make_request(self.node_id, CMD_GET_CONTROLLER_ERROR),
+            make_request(self.node_id, protocol.CMD_GET_MOTOR_ERROR),
+            make_request(self.node_id, protocol.CMD_GET_CONTROLLER_ERROR),
         ]

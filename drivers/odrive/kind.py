@@ -12,18 +12,8 @@ from typing import Any
 
 import can
 
-from ..registry import (
-    Command,
-    CommandFrameError,
-    DeviceSettings,
-    DriverKind,
-    Heard,
-    HostLimits,
-    Listener,
-    Traffic,
-    Wheel,
-    WheelConfigError,
-)
+from .. import registry
+from ..registry import DeviceSettings, DriverKind, Traffic, Wheel
 from . import (
     AXIS_ERRORS_05,
     CMD_GET_ENCODER_ESTIMATES,
@@ -73,7 +63,7 @@ class _NodeSeen:
     hb_06_votes: int = 0
 
 
-class _Listener(Listener):
+class _Listener(registry.Listener):
     """ODrive nodes by their heartbeat (``node << 5 | 0x01``, 8 bytes). The firmware family
     from the heartbeat's layout (0.5 puts trajectory_done in bit 7 of byte 7 and error flags
     in bits 0-2; 0.6 trajectory_done in byte 6 and zero in byte 7) and from cyclic Get_Torques
@@ -119,7 +109,7 @@ class _Listener(Listener):
         return None, "heartbeat layout ambiguous"
 
     def heard(self, duration: float, taken: set[int],
-              ids: Counter[tuple[int, bool]]) -> list[Heard]:
+              ids: Counter[tuple[int, bool]]) -> list[registry.Heard]:
         out = []
         for node_id in sorted(self.nodes):
             n = self.nodes[node_id]
@@ -162,7 +152,7 @@ class _Listener(Listener):
                 f"{d['axis_state']}, {', '.join(errors) or 'no errors'}; heartbeat "
                 f"{hz[0]:.0f} Hz, encoder {hz[1]:.0f} Hz"
             )
-            out.append(Heard(node_id, d, line, {node_id << 5 | c for c in range(32)}))
+            out.append(registry.Heard(node_id, d, line, {node_id << 5 | c for c in range(32)}))
         return out
 
     def why_unknown(self, arbitration_id: int) -> str | None:
@@ -190,15 +180,15 @@ class OdriveKind(DriverKind):
         fw = wheel.get("firmware")
         if not isinstance(fw, str) or not any(fw == f or fw.startswith(f + ".")
                                               for f in FIRMWARES):
-            raise WheelConfigError("firmware", f"ODrive firmware must be 0.6 or 0.5 (e.g. "
-                                   f"\"0.6.10\"), got {fw!r}")
+            raise registry.WheelConfigError("firmware", f"ODrive firmware must be 0.6 or 0.5 (e.g. "
+                                            f"\"0.6.10\"), got {fw!r}")
         if normalise_firmware(fw) == "0.6" and wheel["node_id"] == NODE_ID_MAX:
-            raise WheelConfigError("node_id", f"ODrive 0.6 node id {NODE_ID_MAX} means "
-                                   "\"unaddressed\" (not yet given an id): use "
-                                   f"0..{NODE_ID_MAX - 1}")
+            raise registry.WheelConfigError("node_id", f"ODrive 0.6 node id {NODE_ID_MAX} means "
+                                            "\"unaddressed\" (not yet given an id): use "
+                                            f"0..{NODE_ID_MAX - 1}")
         return super().parse(wheel, base_dir)
 
-    def make_host(self, wheel: Wheel, limits: HostLimits) -> OdriveHost:
+    def make_host(self, wheel: Wheel, limits: registry.HostLimits) -> OdriveHost:
         return OdriveHost(wheel.node_id, wheel.mount, wheel.firmware,
                           torque_limit=limits.torque_nm, vel_limit=limits.turns_per_s)
 
@@ -252,27 +242,28 @@ class OdriveKind(DriverKind):
         return [t for t in out if t.per_s > 0]
 
     def decode_command(self, wheels: Sequence[Wheel], arbitration_id: int,
-                       data: bytes) -> Command | None:
+                       data: bytes) -> registry.Command | None:
         """Set_Input_Torque (0x0E), Set_Input_Vel (0x0D, with its torque feed-forward) and
         Set_Input_Pos (0x0C, feed-forwards as the firmware scales them), of any node."""
         node, cmd = arbitration_id >> 5, arbitration_id & CMD_MASK
         try:
             if cmd == CMD_SET_INPUT_TORQUE:
-                return Command(node, "torque", decode_set_input_torque(data), "odrive torque")
+                return registry.Command(node, "torque", decode_set_input_torque(data),
+                                        "odrive torque")
             if cmd == CMD_SET_INPUT_VEL:
                 vel, ff = decode_set_input_vel(data)
-                return Command(node, "velocity", vel * _TURN, "odrive velocity",
-                               (("torque", ff),))
+                return registry.Command(node, "velocity", vel * _TURN, "odrive velocity",
+                                        (("torque", ff),))
         except CodecError as e:
             label = "odrive torque" if cmd == CMD_SET_INPUT_TORQUE else "odrive velocity"
-            raise CommandFrameError(str(e), label) from None
+            raise registry.CommandFrameError(str(e), label) from None
         if cmd == CMD_SET_INPUT_POS:
             if len(data) != _POS.size:
-                raise CommandFrameError(f"Set_Input_Pos: {len(data)} bytes, expected 8",
-                                        "odrive position")
+                raise registry.CommandFrameError(f"Set_Input_Pos: {len(data)} bytes, expected 8",
+                                                 "odrive position")
             pos, _vel_ff, _torque_ff = _POS.unpack(data)
             # The feed-forwards are scaled integers (always finite), their scale a setting.
-            return Command(node, "position", pos * _TURN, "odrive position")
+            return registry.Command(node, "position", pos * _TURN, "odrive position")
         return None
 
     def listener(self, configured: Mapping[int, str],

@@ -1,4 +1,7 @@
-"""ODrive CAN Simple on the wire: ids, message layouts, enums and error tables, the codec."""
+"""ODrive CAN Simple on the wire: ids, message layouts, enums and error tables, the codec.
+
+The enumerations and error names are data (``enums.yaml`` beside this module); the tables and
+the named codes the code uses are derived from it here."""
 
 from __future__ import annotations
 
@@ -8,66 +11,127 @@ from typing import NamedTuple
 
 import can
 
+from .. import tables
+from ..tables import code
 from ..wire import CodecError, expect
+
+__all__ = [
+    "AXIS_ERRORS_05",
+    "AXIS_ERROR_05_CONTROLLER_FAILED",
+    "AXIS_ERROR_05_ESTOP_REQUESTED",
+    "AXIS_ERROR_05_INVALID_STATE",
+    "AXIS_ERROR_05_WATCHDOG_TIMER_EXPIRED",
+    "AXIS_STATE_CLOSED_LOOP_CONTROL",
+    "AXIS_STATE_IDLE",
+    "AXIS_STATE_NAMES",
+    "AXIS_STATE_UNDEFINED",
+    "CMD_CLEAR_ERRORS",
+    "CMD_ESTOP",
+    "CMD_GET_CONTROLLER_ERROR",
+    "CMD_GET_ENCODER_ERROR",
+    "CMD_GET_ENCODER_ESTIMATES",
+    "CMD_GET_ERROR",
+    "CMD_GET_MOTOR_ERROR",
+    "CMD_GET_TORQUES",
+    "CMD_HEARTBEAT",
+    "CMD_MASK",
+    "CMD_SET_AXIS_STATE",
+    "CMD_SET_CONTROLLER_MODE",
+    "CMD_SET_INPUT_POS",
+    "CMD_SET_INPUT_TORQUE",
+    "CMD_SET_INPUT_VEL",
+    "COMMAND_NAMES",
+    "COMMAND_NAMES_BY_FIRMWARE",
+    "CONTROLLER_ERRORS_05",
+    "CONTROLLER_ERROR_05_OVERSPEED",
+    "CONTROL_MODE_POSITION",
+    "CONTROL_MODE_TORQUE",
+    "CONTROL_MODE_VELOCITY",
+    "CONTROL_MODE_VOLTAGE",
+    "ERROR_ESTOP_REQUESTED",
+    "ERROR_INITIALIZING",
+    "ERROR_VELOCITY_LIMIT_VIOLATION",
+    "ERROR_WATCHDOG_TIMER_EXPIRED",
+    "F32",
+    "F32X2",
+    "FIRMWARES",
+    "INPUT_MODE_PASSTHROUGH",
+    "NODE_ID_MAX",
+    "NODE_MASK",
+    "ODRIVE_ERRORS",
+    "PROCEDURE_RESULT_BUSY",
+    "PROCEDURE_RESULT_DISARMED",
+    "PROCEDURE_RESULT_NAMES",
+    "PROCEDURE_RESULT_SUCCESS",
+    "CodecError",
+    "Heartbeat",
+    "HeartbeatV05",
+    "arbitration_id",
+    "axis_state_name",
+    "check_node_id",
+    "decode_encoder_estimates",
+    "decode_get_error",
+    "decode_heartbeat",
+    "decode_heartbeat_v05",
+    "decode_set_axis_state",
+    "decode_set_controller_mode",
+    "decode_set_input_torque",
+    "decode_set_input_vel",
+    "decode_torques",
+    "decode_u32_error",
+    "decode_u64_error",
+    "encode_clear_errors",
+    "encode_encoder_estimates",
+    "encode_get_error",
+    "encode_heartbeat",
+    "encode_heartbeat_v05",
+    "encode_set_axis_state",
+    "encode_set_controller_mode",
+    "encode_set_input_torque",
+    "encode_set_input_vel",
+    "encode_torques",
+    "encode_u32_error",
+    "encode_u64_error",
+    "error_names",
+    "f32",
+    "make_frame",
+    "make_request",
+    "normalise_firmware",
+    "split_id",
+]
 
 FIRMWARES = ("0.6", "0.5")
 
-CMD_HEARTBEAT = 0x01
-CMD_ESTOP = 0x02
-CMD_GET_ERROR = 0x03  # 0.6: Get_Error; 0.5: Get_Motor_Error (same id)
-CMD_GET_MOTOR_ERROR = 0x03
-CMD_GET_ENCODER_ERROR = 0x04  # 0.5 only
-CMD_SET_AXIS_STATE = 0x07
-CMD_GET_ENCODER_ESTIMATES = 0x09
-CMD_SET_CONTROLLER_MODE = 0x0B
-CMD_SET_INPUT_POS = 0x0C
-CMD_SET_INPUT_VEL = 0x0D
-CMD_SET_INPUT_TORQUE = 0x0E
-CMD_CLEAR_ERRORS = 0x18
-CMD_GET_TORQUES = 0x1C  # 0.6 only (0.5: Get_ADC_Voltage)
-CMD_GET_CONTROLLER_ERROR = 0x1D  # 0.5 only (0.6: Get_Powers)
+_ENUMS = tables.load("drivers.odrive", "enums.yaml")
 
 # CAN Simple's message names by command and firmware family (what a report prints).
-COMMAND_NAMES = {
-    CMD_HEARTBEAT: "Heartbeat", CMD_ESTOP: "Estop", CMD_SET_AXIS_STATE: "Set_Axis_State",
-    CMD_GET_ENCODER_ESTIMATES: "Get_Encoder_Estimates",
-    CMD_SET_CONTROLLER_MODE: "Set_Controller_Mode", CMD_SET_INPUT_POS: "Set_Input_Pos",
-    CMD_SET_INPUT_VEL: "Set_Input_Vel", CMD_SET_INPUT_TORQUE: "Set_Input_Torque",
-    CMD_CLEAR_ERRORS: "Clear_Errors",
-}
-COMMAND_NAMES_BY_FIRMWARE = {
-    "0.6": {**COMMAND_NAMES, CMD_GET_ERROR: "Get_Error", CMD_GET_TORQUES: "Get_Torques",
-            CMD_GET_CONTROLLER_ERROR: "Get_Powers"},
-    "0.5": {**COMMAND_NAMES, CMD_GET_MOTOR_ERROR: "Get_Motor_Error",
-            CMD_GET_ENCODER_ERROR: "Get_Encoder_Error", CMD_GET_TORQUES: "Get_ADC_Voltage",
-            CMD_GET_CONTROLLER_ERROR: "Get_Controller_Error"},
-}
+COMMAND_NAMES_BY_FIRMWARE = {family: _ENUMS[f"command_{family}"] for family in FIRMWARES}
+_COMMANDS_06, _COMMANDS_05 = COMMAND_NAMES_BY_FIRMWARE["0.6"], COMMAND_NAMES_BY_FIRMWARE["0.5"]
+COMMAND_NAMES = {cmd: name for cmd, name in _COMMANDS_06.items() if _COMMANDS_05[cmd] == name}
+
+CMD_HEARTBEAT = code(_COMMANDS_06, "Heartbeat")
+CMD_ESTOP = code(_COMMANDS_06, "Estop")
+CMD_GET_ERROR = code(_COMMANDS_06, "Get_Error")  # 0.5: Get_Motor_Error (same id)
+CMD_GET_MOTOR_ERROR = code(_COMMANDS_05, "Get_Motor_Error")
+CMD_GET_ENCODER_ERROR = code(_COMMANDS_05, "Get_Encoder_Error")  # 0.5 only
+CMD_SET_AXIS_STATE = code(_COMMANDS_06, "Set_Axis_State")
+CMD_GET_ENCODER_ESTIMATES = code(_COMMANDS_06, "Get_Encoder_Estimates")
+CMD_SET_CONTROLLER_MODE = code(_COMMANDS_06, "Set_Controller_Mode")
+CMD_SET_INPUT_POS = code(_COMMANDS_06, "Set_Input_Pos")
+CMD_SET_INPUT_VEL = code(_COMMANDS_06, "Set_Input_Vel")
+CMD_SET_INPUT_TORQUE = code(_COMMANDS_06, "Set_Input_Torque")
+CMD_CLEAR_ERRORS = code(_COMMANDS_06, "Clear_Errors")
+CMD_GET_TORQUES = code(_COMMANDS_06, "Get_Torques")  # 0.6 only (0.5: Get_ADC_Voltage)
+CMD_GET_CONTROLLER_ERROR = code(_COMMANDS_05, "Get_Controller_Error")  # 0.5 only (0.6: Get_Powers)
 
 NODE_ID_MAX = 0x3F
 CMD_MASK = 0x1F
 NODE_MASK = 0x7E0
 
-AXIS_STATE_UNDEFINED = 0
-AXIS_STATE_IDLE = 1
-AXIS_STATE_CLOSED_LOOP_CONTROL = 8
-
-AXIS_STATE_NAMES: dict[int, str] = {
-    0: "UNDEFINED",
-    1: "IDLE",
-    2: "STARTUP_SEQUENCE",
-    3: "FULL_CALIBRATION_SEQUENCE",
-    4: "MOTOR_CALIBRATION",
-    5: "SENSORLESS_CONTROL",
-    6: "ENCODER_INDEX_SEARCH",
-    7: "ENCODER_OFFSET_CALIBRATION",
-    8: "CLOSED_LOOP_CONTROL",
-    9: "LOCKIN_SPIN",
-    10: "ENCODER_DIR_FIND",
-    11: "HOMING",
-    12: "ENCODER_HALL_POLARITY_CALIBRATION",
-    13: "ENCODER_HALL_PHASE_CALIBRATION",
-    14: "ANTICOGGING_CALIBRATION",
-}
+AXIS_STATE_NAMES = _ENUMS["axis_state"]
+AXIS_STATE_UNDEFINED = code(AXIS_STATE_NAMES, "UNDEFINED")
+AXIS_STATE_IDLE = code(AXIS_STATE_NAMES, "IDLE")
+AXIS_STATE_CLOSED_LOOP_CONTROL = code(AXIS_STATE_NAMES, "CLOSED_LOOP_CONTROL")
 
 CONTROL_MODE_VOLTAGE = 0
 CONTROL_MODE_TORQUE = 1
@@ -75,90 +139,26 @@ CONTROL_MODE_VELOCITY = 2
 CONTROL_MODE_POSITION = 3
 INPUT_MODE_PASSTHROUGH = 1
 
-PROCEDURE_RESULT_SUCCESS = 0
-PROCEDURE_RESULT_BUSY = 1
-PROCEDURE_RESULT_DISARMED = 3
-PROCEDURE_RESULT_NAMES: dict[int, str] = {
-    0: "SUCCESS",
-    1: "BUSY",
-    2: "CANCELLED",
-    3: "DISARMED",
-    4: "NO_RESPONSE",
-    5: "POLE_PAIR_CPR_MISMATCH",
-    6: "PHASE_RESISTANCE_OUT_OF_RANGE",
-    7: "PHASE_INDUCTANCE_OUT_OF_RANGE",
-    8: "UNBALANCED_PHASES",
-    9: "INVALID_MOTOR_TYPE",
-    10: "ILLEGAL_HALL_STATE",
-    11: "TIMEOUT",
-    12: "HOMING_WITHOUT_ENDSTOP",
-    13: "INVALID_STATE",
-    14: "NOT_CALIBRATED",
-    15: "NOT_CONVERGING",
-    16: "REQUESTED_CURRENT_TOO_HIGH",
-}
+PROCEDURE_RESULT_NAMES = _ENUMS["procedure_result"]
+PROCEDURE_RESULT_SUCCESS = code(PROCEDURE_RESULT_NAMES, "SUCCESS")
+PROCEDURE_RESULT_BUSY = code(PROCEDURE_RESULT_NAMES, "BUSY")
+PROCEDURE_RESULT_DISARMED = code(PROCEDURE_RESULT_NAMES, "DISARMED")
 
 # 0.6.x ODriveError (heartbeat Axis_Error, Get_Error active_errors / disarm_reason).
-ERROR_INITIALIZING = 0x00000001
-ERROR_WATCHDOG_TIMER_EXPIRED = 0x01000000
-ERROR_ESTOP_REQUESTED = 0x02000000
-ERROR_VELOCITY_LIMIT_VIOLATION = 0x00008000
-ODRIVE_ERRORS: dict[int, str] = {
-    0x00000001: "INITIALIZING",
-    0x00000002: "SYSTEM_LEVEL",
-    0x00000004: "TIMING_ERROR",
-    0x00000008: "MISSING_ESTIMATE",
-    0x00000010: "BAD_CONFIG",
-    0x00000020: "DRV_FAULT",
-    0x00000040: "MISSING_INPUT",
-    0x00000100: "DC_BUS_OVER_VOLTAGE",
-    0x00000200: "DC_BUS_UNDER_VOLTAGE",
-    0x00000400: "DC_BUS_OVER_CURRENT",
-    0x00000800: "DC_BUS_OVER_REGEN_CURRENT",
-    0x00001000: "CURRENT_LIMIT_VIOLATION",
-    0x00002000: "MOTOR_OVER_TEMP",
-    0x00004000: "INVERTER_OVER_TEMP",
-    0x00008000: "VELOCITY_LIMIT_VIOLATION",
-    0x00010000: "POSITION_LIMIT_VIOLATION",
-    0x00020000: "REQUESTED_CURRENT_TOO_HIGH",
-    0x01000000: "WATCHDOG_TIMER_EXPIRED",
-    0x02000000: "ESTOP_REQUESTED",
-    0x04000000: "SPINOUT_DETECTED",
-    0x08000000: "BRAKE_RESISTOR_DISARMED",
-    0x10000000: "THERMISTOR_DISCONNECTED",
-    0x40000000: "CALIBRATION_ERROR",
-}
+ODRIVE_ERRORS = _ENUMS["odrive_error"]
+ERROR_INITIALIZING = code(ODRIVE_ERRORS, "INITIALIZING")
+ERROR_WATCHDOG_TIMER_EXPIRED = code(ODRIVE_ERRORS, "WATCHDOG_TIMER_EXPIRED")
+ERROR_ESTOP_REQUESTED = code(ODRIVE_ERRORS, "ESTOP_REQUESTED")
+ERROR_VELOCITY_LIMIT_VIOLATION = code(ODRIVE_ERRORS, "VELOCITY_LIMIT_VIOLATION")
 
-# 0.5.x Axis.Error (as of 0.5.6) and the one Controller.Error bit the emulator raises.
-AXIS_ERROR_05_INVALID_STATE = 0x00000001
-AXIS_ERROR_05_CONTROLLER_FAILED = 0x00000200
-AXIS_ERROR_05_WATCHDOG_TIMER_EXPIRED = 0x00000800
-AXIS_ERROR_05_ESTOP_REQUESTED = 0x00004000
-AXIS_ERRORS_05: dict[int, str] = {
-    0x00000001: "INVALID_STATE",
-    0x00000040: "MOTOR_FAILED",
-    0x00000080: "SENSORLESS_ESTIMATOR_FAILED",
-    0x00000100: "ENCODER_FAILED",
-    0x00000200: "CONTROLLER_FAILED",
-    0x00000800: "WATCHDOG_TIMER_EXPIRED",
-    0x00001000: "MIN_ENDSTOP_PRESSED",
-    0x00002000: "MAX_ENDSTOP_PRESSED",
-    0x00004000: "ESTOP_REQUESTED",
-    0x00020000: "HOMING_WITHOUT_ENDSTOP",
-    0x00040000: "OVER_TEMP",
-    0x00080000: "UNKNOWN_POSITION",
-}
-CONTROLLER_ERROR_05_OVERSPEED = 0x00000001
-CONTROLLER_ERRORS_05: dict[int, str] = {
-    0x00000001: "OVERSPEED",
-    0x00000002: "INVALID_INPUT_MODE",
-    0x00000004: "UNSTABLE_GAIN",
-    0x00000008: "INVALID_MIRROR_AXIS",
-    0x00000010: "INVALID_LOAD_ENCODER",
-    0x00000020: "INVALID_ESTIMATE",
-    0x00000040: "INVALID_CIRCULAR_RANGE",
-    0x00000080: "SPINOUT_DETECTED",
-}
+# 0.5.x Axis.Error (as of 0.5.6) and Controller.Error, with the bits the emulator raises.
+AXIS_ERRORS_05 = _ENUMS["axis_error_0.5"]
+AXIS_ERROR_05_INVALID_STATE = code(AXIS_ERRORS_05, "INVALID_STATE")
+AXIS_ERROR_05_CONTROLLER_FAILED = code(AXIS_ERRORS_05, "CONTROLLER_FAILED")
+AXIS_ERROR_05_WATCHDOG_TIMER_EXPIRED = code(AXIS_ERRORS_05, "WATCHDOG_TIMER_EXPIRED")
+AXIS_ERROR_05_ESTOP_REQUESTED = code(AXIS_ERRORS_05, "ESTOP_REQUESTED")
+CONTROLLER_ERRORS_05 = _ENUMS["controller_error_0.5"]
+CONTROLLER_ERROR_05_OVERSPEED = code(CONTROLLER_ERRORS_05, "OVERSPEED")
 
 
 def error_names(bits: int, table: dict[int, str]) -> list[str]:

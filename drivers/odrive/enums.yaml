@@ -1,0 +1,125 @@
+# ODrive CAN Simple's enumerations by value, as ODrive names them: the command ids (the low five
+# bits of a frame id, with the message names of each firmware family's DBC), Axis.State,
+# ProcedureResult and the error bits. drivers/odrive/protocol.py derives its tables and
+# constants from this file; a name here is what the host's fault lines and the reports print.
+
+# Commands of firmware 0.6.x (Pro, S1).
+command_0.6:
+  0x01: Heartbeat
+  0x02: Estop
+  0x03: Get_Error
+  0x07: Set_Axis_State
+  0x09: Get_Encoder_Estimates
+  0x0B: Set_Controller_Mode
+  0x0C: Set_Input_Pos
+  0x0D: Set_Input_Vel
+  0x0E: Set_Input_Torque
+  0x18: Clear_Errors
+  0x1C: Get_Torques
+  0x1D: Get_Powers
+
+# Commands of firmware 0.5.x (v3.6): 0x03, 0x1C and 0x1D are other messages there.
+command_0.5:
+  0x01: Heartbeat
+  0x02: Estop
+  0x03: Get_Motor_Error
+  0x04: Get_Encoder_Error
+  0x07: Set_Axis_State
+  0x09: Get_Encoder_Estimates
+  0x0B: Set_Controller_Mode
+  0x0C: Set_Input_Pos
+  0x0D: Set_Input_Vel
+  0x0E: Set_Input_Torque
+  0x18: Clear_Errors
+  0x1C: Get_ADC_Voltage
+  0x1D: Get_Controller_Error
+
+# AxisState, both families.
+axis_state:
+  0: UNDEFINED
+  1: IDLE
+  2: STARTUP_SEQUENCE
+  3: FULL_CALIBRATION_SEQUENCE
+  4: MOTOR_CALIBRATION
+  5: SENSORLESS_CONTROL
+  6: ENCODER_INDEX_SEARCH
+  7: ENCODER_OFFSET_CALIBRATION
+  8: CLOSED_LOOP_CONTROL
+  9: LOCKIN_SPIN
+  10: ENCODER_DIR_FIND
+  11: HOMING
+  12: ENCODER_HALL_POLARITY_CALIBRATION
+  13: ENCODER_HALL_PHASE_CALIBRATION
+  14: ANTICOGGING_CALIBRATION
+
+# ProcedureResult (0.6.x heartbeat byte 5).
+procedure_result:
+  0: SUCCESS
+  1: BUSY
+  2: CANCELLED
+  3: DISARMED
+  4: NO_RESPONSE
+  5: POLE_PAIR_CPR_MISMATCH
+  6: PHASE_RESISTANCE_OUT_OF_RANGE
+  7: PHASE_INDUCTANCE_OUT_OF_RANGE
+  8: UNBALANCED_PHASES
+  9: INVALID_MOTOR_TYPE
+  10: ILLEGAL_HALL_STATE
+  11: TIMEOUT
+  12: HOMING_WITHOUT_ENDSTOP
+  13: INVALID_STATE
+  14: NOT_CALIBRATED
+  15: NOT_CONVERGING
+  16: REQUESTED_CURRENT_TOO_HIGH
+
+# 0.6.x ODriveError: the heartbeat's Axis_Error, Get_Error's active_errors and disarm_reason.
+odrive_error:
+  0x00000001: INITIALIZING
+  0x00000002: SYSTEM_LEVEL
+  0x00000004: TIMING_ERROR
+  0x00000008: MISSING_ESTIMATE
+  0x00000010: BAD_CONFIG
+  0x00000020: DRV_FAULT
+  0x00000040: MISSING_INPUT
+  0x00000100: DC_BUS_OVER_VOLTAGE
+  0x00000200: DC_BUS_UNDER_VOLTAGE
+  0x00000400: DC_BUS_OVER_CURRENT
+  0x00000800: DC_BUS_OVER_REGEN_CURRENT
+  0x00001000: CURRENT_LIMIT_VIOLATION
+  0x00002000: MOTOR_OVER_TEMP
+  0x00004000: INVERTER_OVER_TEMP
+  0x00008000: VELOCITY_LIMIT_VIOLATION
+  0x00010000: POSITION_LIMIT_VIOLATION
+  0x00020000: REQUESTED_CURRENT_TOO_HIGH
+  0x01000000: WATCHDOG_TIMER_EXPIRED
+  0x02000000: ESTOP_REQUESTED
+  0x04000000: SPINOUT_DETECTED
+  0x08000000: BRAKE_RESISTOR_DISARMED
+  0x10000000: THERMISTOR_DISCONNECTED
+  0x40000000: CALIBRATION_ERROR
+
+# 0.5.x Axis.Error (as of 0.5.6).
+axis_error_0.5:
+  0x00000001: INVALID_STATE
+  0x00000040: MOTOR_FAILED
+  0x00000080: SENSORLESS_ESTIMATOR_FAILED
+  0x00000100: ENCODER_FAILED
+  0x00000200: CONTROLLER_FAILED
+  0x00000800: WATCHDOG_TIMER_EXPIRED
+  0x00001000: MIN_ENDSTOP_PRESSED
+  0x00002000: MAX_ENDSTOP_PRESSED
+  0x00004000: ESTOP_REQUESTED
+  0x00020000: HOMING_WITHOUT_ENDSTOP
+  0x00040000: OVER_TEMP
+  0x00080000: UNKNOWN_POSITION
+
+# 0.5.x Controller.Error (Get_Controller_Error).
+controller_error_0.5:
+  0x00000001: OVERSPEED
+  0x00000002: INVALID_INPUT_MODE
+  0x00000004: UNSTABLE_GAIN
+  0x00000008: INVALID_MIRROR_AXIS
+  0x00000010: INVALID_LOAD_ENCODER
+  0x00000020: INVALID_ESTIMATE
+  0x00000040: INVALID_CIRCULAR_RANGE
+  0x00000080: SPINOUT_DETECTED
