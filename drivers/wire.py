@@ -1,9 +1,12 @@
 """Wire helpers both protocols here use (once, not a copy each): the codec error, length
-checks, positive-or-none parameters, timer slack, clamping, a standard-id frame."""
+checks, fixed payload layouts, positive-or-none parameters, timer slack, clamping, a
+standard-id frame."""
 
 from __future__ import annotations
 
 import math
+from struct import Struct
+from typing import Any
 
 import can
 
@@ -17,6 +20,33 @@ class CodecError(ValueError):
 def expect(data: bytes | bytearray, size: int, what: str) -> None:
     if len(data) != size:
         raise CodecError(f"{what}: expected {size} bytes, got {len(data)}")
+
+
+class Layout:
+    """One message's payload: a little-endian :mod:`struct` format, zero padded to ``size``
+    bytes (default: the format's own). Decoding refuses any other length with a
+    :class:`CodecError` naming the message ``what``; with ``at_least``, any frame at least as
+    long as the format is read (for firmwares that read only the first bytes)."""
+
+    def __init__(self, fmt: str, what: str, size: int | None = None, *,
+                 at_least: bool = False) -> None:
+        self.struct = Struct(fmt)
+        self.size = self.struct.size if size is None else size
+        self.what = what
+        self.at_least = at_least
+        self._padding = bytes(self.size - self.struct.size)
+
+    def pack(self, *values: Any) -> bytes:
+        return self.struct.pack(*values) + self._padding
+
+    def unpack(self, data: bytes | bytearray) -> Any:
+        """The format's fields, as a tuple (floats as found, NaN included)."""
+        if self.at_least:
+            if len(data) < self.struct.size:
+                raise CodecError(f"{self.what}: expected {self.struct.size} bytes, got {len(data)}")
+        else:
+            expect(data, self.size, self.what)
+        return self.struct.unpack_from(data)
 
 
 def positive_or_none(value: float | None, what: str) -> float | None:

@@ -27,7 +27,6 @@ from .protocol import (
     encode_set_input_torque,
     encode_set_input_vel,
     error_names,
-    f32,
     make_frame,
     make_request,
     normalise_firmware,
@@ -250,7 +249,7 @@ class OdriveHost(HostBase):
         mode, motor = self._setpoint(value)
         if mode == "torque":
             return [self._frame(protocol.CMD_SET_INPUT_TORQUE, encode_set_input_torque(motor))]
-        return [self._frame(protocol.CMD_SET_INPUT_VEL, protocol.F32X2.pack(f32(motor), 0.0))]
+        return [self._frame(protocol.CMD_SET_INPUT_VEL, encode_set_input_vel(motor, 0.0))]
 
     def disarm_frames(self) -> list[can.Message]:
         """Zero command (both kinds when no mode was chosen yet), then Set_Axis_State IDLE."""

@@ -13,7 +13,7 @@ import can
 
 from .. import tables
 from ..tables import code
-from ..wire import CodecError, expect
+from ..wire import CodecError, Layout
 
 __all__ = [
     "AXIS_ERRORS_05",
@@ -128,36 +128,35 @@ NODE_ID_MAX = 0x3F
 CMD_MASK = 0x1F
 NODE_MASK = 0x7E0
 
-AXIS_STATE_NAMES = _ENUMS["axis_state"]
-AXIS_STATE_UNDEFINED = code(AXIS_STATE_NAMES, "UNDEFINED")
-AXIS_STATE_IDLE = code(AXIS_STATE_NAMES, "IDLE")
-AXIS_STATE_CLOSED_LOOP_CONTROL = code(AXIS_STATE_NAMES, "CLOSED_LOOP_CONTROL")
-
 CONTROL_MODE_VOLTAGE = 0
 CONTROL_MODE_TORQUE = 1
 CONTROL_MODE_VELOCITY = 2
 CONTROL_MODE_POSITION = 3
 INPUT_MODE_PASSTHROUGH = 1
 
+AXIS_STATE_NAMES = _ENUMS["axis_state"]
 PROCEDURE_RESULT_NAMES = _ENUMS["procedure_result"]
+# 0.6.x ODriveError (heartbeat Axis_Error, Get_Error active_errors / disarm_reason).
+ODRIVE_ERRORS = _ENUMS["odrive_error"]
+# 0.5.x Axis.Error (as of 0.5.6) and Controller.Error.
+AXIS_ERRORS_05 = _ENUMS["axis_error_0.5"]
+CONTROLLER_ERRORS_05 = _ENUMS["controller_error_0.5"]
+
+# The states, results and error bits the host and the emulator use by name.
+AXIS_STATE_UNDEFINED = code(AXIS_STATE_NAMES, "UNDEFINED")
+AXIS_STATE_IDLE = code(AXIS_STATE_NAMES, "IDLE")
+AXIS_STATE_CLOSED_LOOP_CONTROL = code(AXIS_STATE_NAMES, "CLOSED_LOOP_CONTROL")
 PROCEDURE_RESULT_SUCCESS = code(PROCEDURE_RESULT_NAMES, "SUCCESS")
 PROCEDURE_RESULT_BUSY = code(PROCEDURE_RESULT_NAMES, "BUSY")
 PROCEDURE_RESULT_DISARMED = code(PROCEDURE_RESULT_NAMES, "DISARMED")
-
-# 0.6.x ODriveError (heartbeat Axis_Error, Get_Error active_errors / disarm_reason).
-ODRIVE_ERRORS = _ENUMS["odrive_error"]
 ERROR_INITIALIZING = code(ODRIVE_ERRORS, "INITIALIZING")
 ERROR_WATCHDOG_TIMER_EXPIRED = code(ODRIVE_ERRORS, "WATCHDOG_TIMER_EXPIRED")
 ERROR_ESTOP_REQUESTED = code(ODRIVE_ERRORS, "ESTOP_REQUESTED")
 ERROR_VELOCITY_LIMIT_VIOLATION = code(ODRIVE_ERRORS, "VELOCITY_LIMIT_VIOLATION")
-
-# 0.5.x Axis.Error (as of 0.5.6) and Controller.Error, with the bits the emulator raises.
-AXIS_ERRORS_05 = _ENUMS["axis_error_0.5"]
 AXIS_ERROR_05_INVALID_STATE = code(AXIS_ERRORS_05, "INVALID_STATE")
 AXIS_ERROR_05_CONTROLLER_FAILED = code(AXIS_ERRORS_05, "CONTROLLER_FAILED")
 AXIS_ERROR_05_WATCHDOG_TIMER_EXPIRED = code(AXIS_ERRORS_05, "WATCHDOG_TIMER_EXPIRED")
 AXIS_ERROR_05_ESTOP_REQUESTED = code(AXIS_ERRORS_05, "ESTOP_REQUESTED")
-CONTROLLER_ERRORS_05 = _ENUMS["controller_error_0.5"]
 CONTROLLER_ERROR_05_OVERSPEED = code(CONTROLLER_ERRORS_05, "OVERSPEED")
 
 
@@ -189,14 +188,8 @@ def check_node_id(node_id: int) -> None:
         raise ValueError(f"ODrive node id must be 0..{NODE_ID_MAX}, got {node_id!r}")
 
 
-_U8 = Struct("<B")
-_U32 = Struct("<I")
-_U64 = Struct("<Q")
-_U32X2 = Struct("<II")
 F32 = Struct("<f")
 F32X2 = Struct("<ff")
-_HB06 = Struct("<IBBBx")  # axis_error, axis_state, procedure_result, flags, reserved
-_HB05 = Struct("<IBBBB")  # axis_error, axis_state, motor, encoder, controller flags
 
 _F32_MAX = 3.4028234663852886e38
 
@@ -237,15 +230,31 @@ class HeartbeatV05(NamedTuple):
     trajectory_done: bool
 
 
+# Every message's payload: 8 bytes (zero padded), except where the firmware reads only the
+# first bytes of any frame at least that long (``at_least``).
+_HEARTBEAT_06 = Layout("<IBBBx", "heartbeat")  # axis_error, state, procedure_result, flags
+_HEARTBEAT_05 = Layout("<IBBBB", "heartbeat")  # axis_error, state, motor, encoder, controller
+_ENCODER_ESTIMATES = Layout("<ff", "encoder estimates")
+_TORQUES = Layout("<ff", "torques")
+_GET_ERROR = Layout("<II", "get error")
+_MOTOR_ERROR_05 = Layout("<Q", "motor error")
+_ERROR_05 = Layout("<I", "error", 8)
+_SET_AXIS_STATE = Layout("<I", "set axis state", 8, at_least=True)
+_SET_CONTROLLER_MODE = Layout("<II", "set controller mode")
+_SET_INPUT_VEL = Layout("<ff", "set input vel")
+_SET_INPUT_TORQUE = Layout("<f", "set input torque", 8, at_least=True)
+_CLEAR_ERRORS_06 = Layout("<B", "clear errors")
+
+
 def encode_heartbeat(
     axis_error: int, axis_state: int, procedure_result: int = 0, trajectory_done: bool = True
 ) -> bytes:
-    return _HB06.pack(axis_error, axis_state, procedure_result, 1 if trajectory_done else 0)
+    return _HEARTBEAT_06.pack(axis_error, axis_state, procedure_result,
+                              1 if trajectory_done else 0)
 
 
 def decode_heartbeat(data: bytes | bytearray) -> Heartbeat:
-    expect(data, 8, "heartbeat")
-    error, state, result, flags = _HB06.unpack(data)
+    error, state, result, flags = _HEARTBEAT_06.unpack(data)
     return Heartbeat(error, state, result, bool(flags & 0x01))
 
 
@@ -258,14 +267,13 @@ def encode_heartbeat_v05(
     trajectory_done: bool = True,
 ) -> bytes:
     controller = (1 if controller_error_flag else 0) | (0x80 if trajectory_done else 0)
-    return _HB05.pack(
+    return _HEARTBEAT_05.pack(
         axis_error, axis_state, int(motor_error_flag), int(encoder_error_flag), controller
     )
 
 
 def decode_heartbeat_v05(data: bytes | bytearray) -> HeartbeatV05:
-    expect(data, 8, "heartbeat")
-    error, state, motor, encoder, controller = _HB05.unpack(data)
+    error, state, motor, encoder, controller = _HEARTBEAT_05.unpack(data)
     return HeartbeatV05(
         error,
         state,
@@ -277,109 +285,92 @@ def decode_heartbeat_v05(data: bytes | bytearray) -> HeartbeatV05:
 
 
 def encode_encoder_estimates(pos_turns: float, vel_turns_s: float) -> bytes:
-    return F32X2.pack(f32(pos_turns), f32(vel_turns_s))
+    return _ENCODER_ESTIMATES.pack(f32(pos_turns), f32(vel_turns_s))
 
 
 def decode_encoder_estimates(data: bytes | bytearray) -> tuple[float, float]:
     """(pos [rev], vel [rev/s]), possibly non-finite."""
-    expect(data, 8, "encoder estimates")
-    pos, vel = F32X2.unpack(data)
-    return pos, vel
+    return _ENCODER_ESTIMATES.unpack(data)
 
 
 def encode_torques(target_nm: float, estimate_nm: float) -> bytes:
-    return F32X2.pack(f32(target_nm), f32(estimate_nm))
+    return _TORQUES.pack(f32(target_nm), f32(estimate_nm))
 
 
 def decode_torques(data: bytes | bytearray) -> tuple[float, float]:
     """(torque target, torque estimate) [N m], possibly non-finite."""
-    expect(data, 8, "torques")
-    target, estimate = F32X2.unpack(data)
-    return target, estimate
+    return _TORQUES.unpack(data)
 
 
 def encode_get_error(active_errors: int, disarm_reason: int) -> bytes:
-    return _U32X2.pack(active_errors, disarm_reason)
+    return _GET_ERROR.pack(active_errors, disarm_reason)
 
 
 def decode_get_error(data: bytes | bytearray) -> tuple[int, int]:
-    expect(data, 8, "get error")
-    active, disarm = _U32X2.unpack(data)
-    return active, disarm
+    """(active_errors, disarm_reason)."""
+    return _GET_ERROR.unpack(data)
 
 
 def encode_u64_error(bits: int) -> bytes:
     """0.5.x Get_Motor_Error: one u64 in 8 bytes."""
-    return _U64.pack(bits)
+    return _MOTOR_ERROR_05.pack(bits)
 
 
 def decode_u64_error(data: bytes | bytearray) -> int:
-    expect(data, 8, "motor error")
-    (bits,) = _U64.unpack(data)
-    return int(bits)
+    return _MOTOR_ERROR_05.unpack(data)[0]
 
 
 def encode_u32_error(bits: int) -> bytes:
     """0.5.x Get_Encoder_Error / Get_Controller_Error: u32 at byte 0 of an 8-byte frame."""
-    return _U32.pack(bits) + b"\x00\x00\x00\x00"
+    return _ERROR_05.pack(bits)
 
 
 def decode_u32_error(data: bytes | bytearray) -> int:
-    expect(data, 8, "error")
-    (bits,) = _U32.unpack_from(data)
-    return int(bits)
+    return _ERROR_05.unpack(data)[0]
 
 
 def encode_set_axis_state(state: int) -> bytes:
     """8 bytes, as both CAN Simple DBCs (0.5.6, 0.6.x) give it: the state, then zeros."""
-    return _U32.pack(state) + bytes(4)
+    return _SET_AXIS_STATE.pack(state)
 
 
 def decode_set_axis_state(data: bytes | bytearray) -> int:
     # Longer frames (e.g. DLC 8 from ODriveArduino) are fine: the firmware reads bytes 0-3.
-    if len(data) < 4:
-        raise CodecError(f"set axis state: expected 4 bytes, got {len(data)}")
-    (state,) = _U32.unpack_from(data)
-    return int(state)
+    return _SET_AXIS_STATE.unpack(data)[0]
 
 
 def encode_set_controller_mode(control_mode: int, input_mode: int) -> bytes:
-    return _U32X2.pack(control_mode, input_mode)
+    return _SET_CONTROLLER_MODE.pack(control_mode, input_mode)
 
 
 def decode_set_controller_mode(data: bytes | bytearray) -> tuple[int, int]:
-    expect(data, 8, "set controller mode")
-    control, inp = _U32X2.unpack(data)
-    return control, inp
+    """(control_mode, input_mode)."""
+    return _SET_CONTROLLER_MODE.unpack(data)
 
 
 def encode_set_input_vel(vel_turns_s: float, torque_ff_nm: float = 0.0) -> bytes:
-    return F32X2.pack(f32(vel_turns_s), f32(torque_ff_nm))
+    return _SET_INPUT_VEL.pack(f32(vel_turns_s), f32(torque_ff_nm))
 
 
 def decode_set_input_vel(data: bytes | bytearray) -> tuple[float, float]:
-    expect(data, 8, "set input vel")
-    vel, ff = F32X2.unpack(data)
-    return vel, ff
+    """(vel [rev/s], torque feed-forward [N m])."""
+    return _SET_INPUT_VEL.unpack(data)
 
 
 def encode_set_input_torque(torque_nm: float) -> bytes:
     """8 bytes, as both CAN Simple DBCs give it (the firmware reads bytes 0-3 of any length)."""
-    return F32.pack(f32(torque_nm)) + bytes(4)
+    return _SET_INPUT_TORQUE.pack(f32(torque_nm))
 
 
 def decode_set_input_torque(data: bytes | bytearray) -> float:
-    if len(data) < 4:
-        raise CodecError(f"set input torque: expected 4 bytes, got {len(data)}")
-    (torque,) = F32.unpack_from(data)
-    return float(torque)
+    return _SET_INPUT_TORQUE.unpack(data)[0]
 
 
 def encode_clear_errors(firmware: str = "0.6", identify: bool = False) -> bytes:
     """0.6: one ``identify`` byte (as ros_odrive sends it); 0.5: no payload."""
     if normalise_firmware(firmware) == "0.5":
         return b""
-    return _U8.pack(1 if identify else 0)
+    return _CLEAR_ERRORS_06.pack(1 if identify else 0)
 
 
 def make_frame(
