@@ -60,13 +60,14 @@ class WheelField:
 
 @dataclass(frozen=True)
 class Wheel:
-    """One configured wheel driver; ``params`` is what its kind parsed from its own keys."""
+    """One configured wheel driver; ``firmware`` is ``wheels.<side>.firmware`` ("" for kinds
+    without firmware families), ``params`` what its kind parsed from its own keys."""
 
     side: str
     driver: str
     node_id: int
     mount: WheelMount
-    firmware: str
+    firmware: str = ""
     params: Any = None
 
     @property

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,6 +62,7 @@ from ..canopen.sdo import (
     sdo_frame,
     wrap_int32,
 )
+from ..device import DeviceBase
 from ..wire import RATE_EPS, frame
 from .host import Cia402Host
 from .od import EDS_PATH, Obj, load_object_dictionary
@@ -121,7 +121,7 @@ class _Pdo:
     last_time: float | None = None  # TPDO: last transmission time (event timer / inhibit)
 
 
-class Cia402Device:
+class Cia402Device(DeviceBase):
     """One CiA 402 drive as the bus sees it, for the simulated plant.
 
     The object dictionary comes from ``eds`` (default ``drivers/cia402/hil_cia402.eds``). Emulated:
@@ -178,19 +178,14 @@ class Cia402Device:
         eds: str | Path = EDS_PATH,
     ) -> None:
         check_node_id(node_id)
-        for name, value in (("torque_limit_nm", torque_limit_nm),
-                            ("vel_limit_turns_s", vel_limit_turns_s)):
-            if not (value > 0):
-                raise ValueError(f"{name} must be positive (inf = none), got {value}")
+        super().__init__(node_id, torque_limit_nm=torque_limit_nm,
+                         vel_limit_turns_s=vel_limit_turns_s)
         if sync_timeout_s is not None and not (math.isfinite(sync_timeout_s)
                                                and sync_timeout_s >= 0):
             raise ValueError(f"sync_timeout_s must be >= 0 (0 = off), got {sync_timeout_s}")
-        self.node_id = node_id
         self.firmware = "cia402"  # what the plant reports as the driver's firmware
         self.scaling = Cia402Scaling(increments_per_rev, velocity_units_per_rev_s,
                                      rated_torque_mnm)
-        self.torque_limit_nm = torque_limit_nm
-        self.vel_limit_turns_s = vel_limit_turns_s
         self.vel_limit_tolerance = vel_limit_tolerance
         self.sync_timeout_s = sync_timeout_s
         # CANopenNode (CO_SYNC.c): periodTimeoutTime = 0x1006 / 2 * 3, a SYNC more than half a
@@ -212,12 +207,6 @@ class Cia402Device:
             hb = self.objects.get((OD_HEARTBEAT_TIME, 0))
             if hb is not None:
                 hb.default = heartbeat_ms  # the stored value: power-on and resets restore it
-        self.silent = False  # fault injection: transmit nothing (still listens)
-        self.ignored: Counter[str] = Counter()
-        # What the physics says (set_motor_state); survives reboots.
-        self.turns = 0.0
-        self.turns_per_s = 0.0
-        self.torque_estimate = 0.0
         self._persistent_fault: int | None = None
         self._power_on()
 
@@ -830,11 +819,6 @@ class Cia402Device:
             lim = self.vel_limit_turns_s
             return ("velocity", max(-lim, min(lim, vel)))
         return ("idle", 0.0)
-
-    def set_motor_state(self, turns: float, turns_per_s: float, torque: float) -> None:
-        self.turns = turns
-        self.turns_per_s = turns_per_s
-        self.torque_estimate = torque
 
 
 if TYPE_CHECKING:

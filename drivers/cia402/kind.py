@@ -8,7 +8,7 @@ import random
 import struct
 from collections import Counter
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar
 
 import can
@@ -198,9 +198,7 @@ class Cia402Kind(DriverKind):
         return Cia402Host(
             wheel.node_id,
             wheel.mount,
-            increments_per_rev=s.increments_per_rev,
-            velocity_units_per_rev_s=s.velocity_units_per_rev_s,
-            rated_torque_mnm=s.rated_torque_mnm,
+            **asdict(s),  # the scaling's numbers, named as both ends take them
             control_period=limits.control_period,
             heartbeat_ms=p.heartbeat_ms,
             heartbeat_timeout=max(3e-3 * p.heartbeat_ms, 2.0 * late),
@@ -217,9 +215,7 @@ class Cia402Kind(DriverKind):
         s: Cia402Scaling = wheel.params.scaling
         return Cia402Device(
             wheel.node_id,
-            increments_per_rev=s.increments_per_rev,
-            velocity_units_per_rev_s=s.velocity_units_per_rev_s,
-            rated_torque_mnm=s.rated_torque_mnm,
+            **asdict(s),
             torque_limit_nm=settings.torque_limit_nm,
             vel_limit_turns_s=settings.vel_limit_turns_s,
             sync_timeout_s=settings.watchdog_timeout_s,

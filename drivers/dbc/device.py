@@ -4,11 +4,11 @@
 from __future__ import annotations
 
 import math
-from collections import Counter
 from typing import TYPE_CHECKING, Any
 
 import can
 
+from ..device import DeviceBase
 from ..wire import RATE_EPS, clamp
 from .host import DbcCodec
 from .mapping import DbcMapping, Step
@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     from .host import DbcHost
 
 
-class DbcDevice:
+class DbcDevice(DeviceBase):
     """Idle until the last message of the mapping's ``arm`` sequence comes (refused while an
     error is latched), idle again on the last of ``disarm``; a step marked ``clears`` clears
     the error. Command messages set the torque or velocity the motor gets (clamped to the
@@ -32,16 +32,14 @@ class DbcDevice:
     def __init__(self, mapping: DbcMapping, node_id: int, *, heartbeat_rate_ms: float,
                  encoder_rate_ms: float, torques_rate_ms: float, watchdog_timeout_s: float,
                  torque_limit_nm: float = math.inf, vel_limit_turns_s: float = math.inf) -> None:
-        self.m, self.node_id = mapping, node_id
+        super().__init__(node_id, torque_limit_nm=torque_limit_nm,
+                         vel_limit_turns_s=vel_limit_turns_s)
+        self.m = mapping
         self.codec = DbcCodec(mapping, node_id)
         self.heartbeat_rate_ms = heartbeat_rate_ms
         self.encoder_rate_ms = encoder_rate_ms
         self.torques_rate_ms = torques_rate_ms if "torque" in mapping.feedback else 0.0
         self.watchdog_timeout_s = watchdog_timeout_s
-        self.torque_limit_nm, self.vel_limit_turns_s = torque_limit_nm, vel_limit_turns_s
-        self.silent = False
-        self.ignored: Counter[str] = Counter()
-        self.turns = self.turns_per_s = self.torque_estimate = 0.0
         self._arm, self._disarm = mapping.arm[-1], mapping.disarm[-1]
         self._commands = {sm.message: (mode, sm) for mode, sm in mapping.command.items()}
         self._persistent: int | None = None
@@ -198,9 +196,6 @@ class DbcDevice:
             return ("torque", clamp(self.value, -lim, lim))
         lim = self.vel_limit_turns_s
         return ("velocity", clamp(self.value, -lim, lim))
-
-    def set_motor_state(self, turns: float, turns_per_s: float, torque: float) -> None:
-        self.turns, self.turns_per_s, self.torque_estimate = turns, turns_per_s, torque
 
 
 if TYPE_CHECKING:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections import Counter
 from typing import TYPE_CHECKING, Any
 
 import can
@@ -11,6 +10,7 @@ import can
 if TYPE_CHECKING:
     from drivers.base import DriverDevice, DriverHost
 
+from ..device import DeviceBase
 from ..wire import RATE_EPS, CodecError, clamp
 from . import protocol
 from .host import OdriveHost
@@ -50,7 +50,7 @@ _GET_COMMANDS_05 = frozenset(
 )
 
 
-class OdriveDevice:
+class OdriveDevice(DeviceBase):
     """One ODrive axis as the bus sees it, for the simulated plant.
 
     Emulated: IDLE <-> CLOSED_LOOP_CONTROL (any other requested state returns to IDLE at
@@ -95,32 +95,19 @@ class OdriveDevice:
         ):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be >= 0 (0 = off), got {value}")
-        for name, value in (
-            ("torque_limit_nm", torque_limit_nm),
-            ("vel_limit_turns_s", vel_limit_turns_s),
-        ):
-            if not (value > 0):
-                raise ValueError(f"{name} must be positive (inf = none), got {value}")
-        self.node_id = node_id
+        super().__init__(node_id, torque_limit_nm=torque_limit_nm,
+                         vel_limit_turns_s=vel_limit_turns_s)
         self.firmware = normalise_firmware(firmware)
         self.heartbeat_rate_ms = heartbeat_rate_ms
         self.encoder_rate_ms = encoder_rate_ms
         # 0.5.x has no Get_Torques message, so nothing cyclic to send there.
         self.torques_rate_ms = torques_rate_ms if self.firmware == "0.6" else 0
         self.watchdog_timeout_s = watchdog_timeout_s
-        self.torque_limit_nm = torque_limit_nm
-        self.vel_limit_turns_s = vel_limit_turns_s
         self.vel_gain = vel_gain
         self.vel_limit_tolerance = vel_limit_tolerance
         self.enable_overspeed_error = enable_overspeed_error
-        self.silent = False  # fault injection: transmit nothing (still listens)
-        self.ignored: Counter[str] = Counter()
         self._v06 = self.firmware == "0.6"
         self._base = node_id << 5
-        # What the physics says (set_motor_state); survives reboots.
-        self.turns = 0.0
-        self.turns_per_s = 0.0
-        self.torque_estimate = 0.0
         self._power_on()
 
     def _power_on(self) -> None:
@@ -387,11 +374,6 @@ class OdriveDevice:
         if mode == protocol.CONTROL_MODE_VELOCITY:
             return ("velocity", clamp(self.input_vel, -vel_limit, vel_limit))
         return ("velocity", 0.0)  # voltage / position control: not emulated, held still
-
-    def set_motor_state(self, turns: float, turns_per_s: float, torque: float) -> None:
-        self.turns = turns
-        self.turns_per_s = turns_per_s
-        self.torque_estimate = torque
 
 
 if TYPE_CHECKING:
