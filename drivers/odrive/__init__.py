@@ -9,15 +9,15 @@ lengths the host copies (Set_Input_Torque and Set_Axis_State 4 bytes, Clear_Erro
 
 Modules:
 
-* ``protocol``: ids, layouts, enums, error tables and the codec: ``encode_*`` / ``decode_*``
-  pure functions over ``bytes`` (decoders raise :class:`CodecError` on a wrong length and
-  return floats as found, NaN included), plus :func:`make_frame` / :func:`make_request` that
-  wrap a payload in a :class:`can.Message`;
+* ``protocol``: ids, layouts, enums and error tables (their names and codes in ``enums.yaml``)
+  and the codec: ``encode_*`` / ``decode_*`` pure functions over ``bytes`` (decoders raise
+  :class:`CodecError` on a wrong length and return floats as found, NaN included), plus
+  :func:`make_frame` / :func:`make_request` that wrap a payload in a :class:`can.Message`;
 * ``host``: :class:`OdriveHost` (a :class:`~drivers.base.DriverHost`);
 * ``device``: :class:`OdriveDevice` (a :class:`~drivers.base.DriverDevice`);
 * ``kind``: the registry's ``odrive`` kind (:mod:`drivers.registry`).
 
-Every public name of the modules is importable from ``drivers.odrive`` too.
+Every public name of the modules (their ``__all__``) is importable from ``drivers.odrive`` too.
 
 Firmware differences that matter here:
 

@@ -11,6 +11,7 @@ if TYPE_CHECKING:
     from drivers.base import DriverDevice, DriverHost
 
 from ..device import DeviceBase
+from ..tables import code
 from ..wire import RATE_EPS, CodecError, clamp
 from . import protocol
 from .host import OdriveHost
@@ -37,8 +38,9 @@ __all__ = [
     "OdriveDevice",
 ]
 
-# What the fault injector raises when no code is given: 0.6 DRV_FAULT, 0.5 MOTOR_FAILED.
-DEFAULT_INJECTED_ERROR = {"0.6": 0x00000020, "0.5": 0x00000040}
+# What the fault injector raises when no code is given.
+DEFAULT_INJECTED_ERROR = {"0.6": code(protocol.ODRIVE_ERRORS, "DRV_FAULT"),
+                          "0.5": code(protocol.AXIS_ERRORS_05, "MOTOR_FAILED")}
 
 
 _GET_COMMANDS_06 = frozenset(
