@@ -11,8 +11,7 @@ from typing import NamedTuple
 
 import can
 
-from .. import tables
-from ..tables import code
+from ..tables import code, load
 from ..wire import CodecError, Layout
 
 __all__ = [
@@ -102,7 +101,7 @@ __all__ = [
 
 FIRMWARES = ("0.6", "0.5")
 
-_ENUMS = tables.load("drivers.odrive", "enums.yaml")
+_ENUMS = load("drivers.odrive", "enums.yaml")
 
 # CAN Simple's message names by command and firmware family (what a report prints).
 COMMAND_NAMES_BY_FIRMWARE = {family: _ENUMS[f"command_{family}"] for family in FIRMWARES}
