@@ -123,6 +123,14 @@ CMD_CLEAR_ERRORS = code(_COMMANDS_06, "Clear_Errors")
 CMD_GET_TORQUES = code(_COMMANDS_06, "Get_Torques")  # 0.6 only (0.5: Get_ADC_Voltage)
 CMD_GET_CONTROLLER_ERROR = code(_COMMANDS_05, "Get_Controller_Error")  # 0.5 only (0.6: Get_Powers)
 
+AXIS_STATE_NAMES = _ENUMS["axis_state"]
+PROCEDURE_RESULT_NAMES = _ENUMS["procedure_result"]
+# 0.6.x ODriveError (heartbeat Axis_Error, Get_Error active_errors / disarm_reason).
+ODRIVE_ERRORS = _ENUMS["odrive_error"]
+# 0.5.x Axis.Error (as of 0.5.6) and Controller.Error.
+AXIS_ERRORS_05 = _ENUMS["axis_error_0.5"]
+CONTROLLER_ERRORS_05 = _ENUMS["controller_error_0.5"]
+
 NODE_ID_MAX = 0x3F
 CMD_MASK = 0x1F
 NODE_MASK = 0x7E0
@@ -132,14 +140,6 @@ CONTROL_MODE_TORQUE = 1
 CONTROL_MODE_VELOCITY = 2
 CONTROL_MODE_POSITION = 3
 INPUT_MODE_PASSTHROUGH = 1
-
-AXIS_STATE_NAMES = _ENUMS["axis_state"]
-PROCEDURE_RESULT_NAMES = _ENUMS["procedure_result"]
-# 0.6.x ODriveError (heartbeat Axis_Error, Get_Error active_errors / disarm_reason).
-ODRIVE_ERRORS = _ENUMS["odrive_error"]
-# 0.5.x Axis.Error (as of 0.5.6) and Controller.Error.
-AXIS_ERRORS_05 = _ENUMS["axis_error_0.5"]
-CONTROLLER_ERRORS_05 = _ENUMS["controller_error_0.5"]
 
 # The states, results and error bits the host and the emulator use by name.
 AXIS_STATE_UNDEFINED = code(AXIS_STATE_NAMES, "UNDEFINED")
