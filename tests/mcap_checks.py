@@ -34,3 +34,12 @@ def validate_all(path: Path) -> dict[str, int]:
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
         assert sum(counts.values()) == summary.statistics.message_count
     return counts
+
+
+def damaged(data: bytes, start: int, count: int = 60) -> bytes:
+    """``data`` with ``count`` bytes from ``start`` XORed with 0x5A: the record holding them
+    (a chunk, when ``start`` is inside one) no longer matches its CRC."""
+    out = bytearray(data)
+    for i in range(start, start + count):
+        out[i] ^= 0x5A
+    return bytes(out)

@@ -1,9 +1,12 @@
-"""What the process tests on vcan0 share: hil as a child process, and a listener that only
-receives (the frames it decodes are up to each test's subclass)."""
+"""What the process tests share: hil as a child process, a SIGKILL at a known wall time, and
+(on vcan0) a listener that only receives (the frames it decodes are up to each test's
+subclass)."""
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -26,6 +29,16 @@ def hil(*args: str, fifo: int | None = None) -> subprocess.Popen[str]:
         text=True,
         cwd=ROOT,
     )
+
+
+def kill_9_after(proc: subprocess.Popen[str], seconds: float, reap_timeout: float = 30) -> float:
+    """SIGKILL ``proc`` ``seconds`` from now, checked to be what ended it; its wall time."""
+    time.sleep(seconds)
+    kill_time = time.time()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=reap_timeout)
+    assert proc.returncode == -signal.SIGKILL
+    return kill_time
 
 
 def sets(overrides: list[str]) -> list[str]:

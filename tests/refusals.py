@@ -42,3 +42,8 @@ def refused(args: list[str], inputs: list[Path], pattern: str, *, cwd: Path | No
     assert re.search(pattern, lines[0]), lines[0]
     assert snapshot(inputs) == before, "an input file was changed"
     return lines[0]
+
+
+def naming(*words: str) -> str:
+    """A pattern for :func:`refused`: a line that holds every one of ``words``, in any order."""
+    return "".join(f"(?=.*{re.escape(w)})" for w in words)

@@ -4,6 +4,7 @@ import copy
 
 import numpy as np
 import pytest
+from variants import variants
 
 from hil import config
 from hil.simulate import simulate, simulate_batch, simulate_sweep
@@ -19,16 +20,7 @@ def test_batch_rows_equal_scalar_runs(model: str) -> None:
         {"plant.half_track": 0.21, "control.gains.k0": 2.0, "control.gains.k2": 4.0},
         {"limits.wheel_torque": 0.1, "initial_offset.phi": 0.2},
     ]
-    cfgs = []
-    for change in changes:
-        cfg = copy.deepcopy(base)
-        for key, value in change.items():
-            *parents, leaf = key.split(".")
-            node = cfg
-            for part in parents:
-                node = node[part]
-            node[leaf] = value
-        cfgs.append(cfg)
+    cfgs = variants(base, changes)
     rows = simulate_batch(cfgs)
     for cfg, row in zip(cfgs, rows):
         scalar = simulate(cfg).summary()

@@ -34,7 +34,8 @@ import numpy as np
 import pytest
 from conftest import IN_PROCESS_DEMO
 from mcap.reader import make_reader
-from mcap_checks import validate_all
+from mcap_checks import damaged, validate_all
+from processes import kill_9_after
 
 from hil import config
 from hil.cli import main
@@ -303,14 +304,6 @@ def _good_log(tmp_path: Path) -> bytes:
     return path.read_bytes()
 
 
-def _damaged(data: bytes) -> bytes:
-    start = data.index(b"zstd")
-    out = bytearray(data)
-    for i in range(start + 100, start + 160):
-        out[i] ^= 0x5A
-    return bytes(out)
-
-
 @pytest.mark.parametrize("kind", ["text", "empty", "truncated", "corrupt", "missing",
                                   "header only", "directory"])
 def test_replay_refuses_bad_files_in_one_line(tmp_path: Path, capsys, kind: str) -> None:
@@ -323,7 +316,7 @@ def test_replay_refuses_bad_files_in_one_line(tmp_path: Path, capsys, kind: str)
     elif kind == "truncated":
         path.write_bytes(data[: len(data) * 2 // 3])
     elif kind == "corrupt":
-        path.write_bytes(_damaged(data))
+        path.write_bytes(damaged(data, data.index(b"zstd") + 100))
     elif kind == "header only":
         path.write_bytes(data[:100])
     elif kind == "directory":
@@ -396,12 +389,7 @@ def killed_plant(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Pat
     assert proc.stderr is not None
     line = proc.stderr.readline()  # printed just before it starts serving
     assert line.startswith("plant on "), line
-    time.sleep(3.0)
-    kill_time = time.time()
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
-    assert proc.returncode == -signal.SIGKILL
-    yield path, kill_time
+    yield path, kill_9_after(proc, 3.0)
 
 
 def test_sigkill_of_a_logging_plant_leaves_a_readable_repairable_file(

@@ -16,19 +16,14 @@ from pathlib import Path
 import can
 import pytest
 import yaml
+from frames import MIRRORED_GEARED, PLAIN, frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.base import DriverError, WheelMount
+from drivers.canopen import nmt
 from drivers.cia402 import (
     MODE_CSV,
-    NMT_OPERATIONAL,
-    NMT_PRE_OPERATIONAL,
-    NMT_PRE_OPERATIONAL_STATE,
-    NMT_RESET_COMMUNICATION,
-    NMT_RESET_NODE,
-    NMT_START,
-    NMT_STOP,
     OPERATION_ENABLED,
     QUICK_STOP_ACTIVE,
     SWITCH_ON_DISABLED,
@@ -53,17 +48,8 @@ from drivers.cia402 import (
 from hil import config
 from hil.config import ConfigError
 
-PLAIN = WheelMount()
-MIRRORED_GEARED = WheelMount(direction=-1, gear_ratio=2.0)
 PERIOD = 0.005
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def frame(arb: int, hexdata: str = "", *, stamp: float = 0.0, rtr: bool = False,
-          ext: bool = False) -> can.Message:
-    data = bytes.fromhex(hexdata)
-    return can.Message(arbitration_id=arb, data=data, timestamp=stamp, is_remote_frame=rtr,
-                       is_extended_id=ext, dlc=len(data))
 
 
 def wire(msgs: Iterable[can.Message]) -> list[tuple[int, str]]:
@@ -159,11 +145,11 @@ def rig() -> Iterable[Rig]:
 
 
 def test_nmt_and_sync_frames_literal() -> None:
-    assert wire([nmt_frame(NMT_START, 5)]) == [(0x000, "0105")]
-    assert wire([nmt_frame(NMT_STOP, 5)]) == [(0x000, "0205")]
-    assert wire([nmt_frame(NMT_PRE_OPERATIONAL, 5)]) == [(0x000, "8005")]
-    assert wire([nmt_frame(NMT_RESET_NODE, 5)]) == [(0x000, "8105")]
-    assert wire([nmt_frame(NMT_RESET_COMMUNICATION, 0)]) == [(0x000, "8200")]
+    assert wire([nmt_frame(nmt.NMT_START, 5)]) == [(0x000, "0105")]
+    assert wire([nmt_frame(nmt.NMT_STOP, 5)]) == [(0x000, "0205")]
+    assert wire([nmt_frame(nmt.NMT_PRE_OPERATIONAL, 5)]) == [(0x000, "8005")]
+    assert wire([nmt_frame(nmt.NMT_RESET_NODE, 5)]) == [(0x000, "8105")]
+    assert wire([nmt_frame(nmt.NMT_RESET_COMMUNICATION, 0)]) == [(0x000, "8200")]
     assert wire([sync_frame()]) == [(0x080, "")]
     assert wire([sync_frame(3)]) == [(0x080, "03")]
 
@@ -291,7 +277,7 @@ def test_emcy_and_heartbeat_reach_fault() -> None:
     assert h.handle(frame(0x085, "0000000000000000"))  # error reset
     assert h.fault() is None and h.feedback.errors == []
     assert h.handle(frame(0x705, "7f", stamp=2.0))
-    assert h.nmt_state == NMT_PRE_OPERATIONAL_STATE and h.feedback.heartbeat_stamp == 2.0
+    assert h.nmt_state == nmt.NMT_PRE_OPERATIONAL_STATE and h.feedback.heartbeat_stamp == 2.0
     assert h.handle(frame(0x185, "1802" + "00000000"))  # statusword 0x0218: fault
     assert h.fault() == "node 5: FAULT (statusword 0x0218); last EMCY 0x3210 DC link " \
         "over-voltage (error register 0x05)"
@@ -357,7 +343,7 @@ def test_bring_up_sequence_literal(rig: Rig) -> None:
     rpdos = [d for i, d in rig.sent_by_host() if i == 0x205]
     assert list(dict.fromkeys(rpdos)) == ["06000000", "07000000", "0f000000"]
     d = rig.device
-    assert d is not None and d.nmt_state == NMT_OPERATIONAL and d.state == OPERATION_ENABLED
+    assert d is not None and d.nmt_state == nmt.NMT_OPERATIONAL and d.state == OPERATION_ENABLED
     assert d.read(0x1A01, 1) == 0x606C0020 and d.read(0x60C2, 2) == -3
 
 
@@ -546,7 +532,7 @@ def test_heartbeat_monitoring(rig: Rig) -> None:
     assert d is not None
     for _ in range(60):  # 300 ms: heartbeats every 100 ms
         rig.cycle(0.0)
-    assert rig.host.fault() is None and rig.host.nmt_state == NMT_OPERATIONAL
+    assert rig.host.fault() is None and rig.host.nmt_state == nmt.NMT_OPERATIONAL
     d.silent = True
     for _ in range(100):
         rig.cycle(0.0)
@@ -559,7 +545,7 @@ def test_nmt_state_change_and_reboot_are_faults(rig: Rig) -> None:
     rig.arm()
     d = rig.device
     assert d is not None
-    rig.exchange([nmt_frame(NMT_PRE_OPERATIONAL, 5)])  # someone else's NMT command
+    rig.exchange([nmt_frame(nmt.NMT_PRE_OPERATIONAL, 5)])  # someone else's NMT command
     for _ in range(25):
         rig.cycle(0.0)
     assert "NMT state PRE-OPERATIONAL (expected OPERATIONAL)" in (rig.host.fault() or "")
@@ -587,7 +573,7 @@ def test_disarm_frames_literal(rig: Rig) -> None:
     rig.exchange(out)
     d = rig.device
     assert d is not None
-    assert d.state == SWITCH_ON_DISABLED and d.nmt_state == NMT_PRE_OPERATIONAL_STATE
+    assert d.state == SWITCH_ON_DISABLED and d.nmt_state == nmt.NMT_PRE_OPERATIONAL_STATE
     assert d.motor_command() == ("idle", 0.0) and not rig.host.is_armed()
     assert rig.host.fault() is None  # a disarm is no fault
     rig.cycle(0.3)  # SYNC continues: no PDOs in pre-operational
@@ -608,7 +594,7 @@ def to_device(d: Cia402Device, msgs: Iterable[can.Message], now: float = 0.0) ->
 def test_device_boot_up_nmt_and_heartbeat() -> None:
     d = Cia402Device(5)
     assert wire(d.tick(0.0)) == [(0x705, "00")]  # boot-up
-    assert d.nmt_state == NMT_PRE_OPERATIONAL_STATE
+    assert d.nmt_state == nmt.NMT_PRE_OPERATIONAL_STATE
     assert to_device(d, [frame(0x080)]) == []  # pre-operational: no PDOs on SYNC
     assert to_device(d, [frame(0x605, "2b17100064000000")], 0.0) == [(0x585, "6017100000000000")]
     assert wire(d.tick(0.05)) == []
@@ -623,7 +609,7 @@ def test_device_boot_up_nmt_and_heartbeat() -> None:
     assert to_device(d, [frame(0x000, "8105")]) == [(0x705, "00")]  # reset node: boot-up
     assert d.read(0x1017) == 0  # defaults again
     assert to_device(d, [frame(0x000, "0106")]) == []  # another node's NMT: ignored
-    assert d.nmt_state == NMT_PRE_OPERATIONAL_STATE
+    assert d.nmt_state == nmt.NMT_PRE_OPERATIONAL_STATE
 
 
 def test_device_sdo_server_aborts_literal() -> None:

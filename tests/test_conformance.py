@@ -9,6 +9,7 @@ from pathlib import Path
 import can
 import pytest
 import yaml
+from frames import frame
 
 from drivers.base import WheelMount
 from drivers.cia402 import Cia402Device
@@ -24,13 +25,6 @@ from drivers.odrive import (
 from hil import config
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
-
-
-def frame(arb: int, hexdata: str = "", *, remote: bool = False, dlc: int | None = None,
-          t: float = 0.0) -> can.Message:
-    data = bytes.fromhex(hexdata)
-    return can.Message(arbitration_id=arb, data=data, is_extended_id=False,
-                       is_remote_frame=remote, dlc=len(data) if dlc is None else dlc, timestamp=t)
 
 
 def wire(msgs: list[can.Message]) -> list[tuple[int, str]]:
@@ -129,7 +123,7 @@ def test_odrive_06_answers_an_empty_data_frame_request() -> None:
     dev.set_motor_state(2.0, -0.5, 0.0)
     # Get_Encoder_Estimates (0x29), RTR=0 and no payload: Pos 2.0, Vel -0.5 (f32 LE)
     assert wire(dev.handle(frame(0x029), 0.0)) == [(0x029, "00 00 00 40 00 00 00 bf")]
-    assert wire(dev.handle(frame(0x029, remote=True, dlc=8), 0.0)) == [
+    assert wire(dev.handle(frame(0x029, rtr=True, dlc=8), 0.0)) == [
         (0x029, "00 00 00 40 00 00 00 bf")]
 
 
@@ -144,10 +138,10 @@ def test_torque_target_in_velocity_mode_is_the_setpoint() -> None:
         dev.handle(f, 0.0)
     dev.set_motor_state(0.0, 0.9, 0.75)  # the speed loop produces 0.75 N m
     # Torque_Target 0.75, Torque_Estimate 0.75
-    assert wire(dev.handle(frame(0x03C, remote=True, dlc=8), 0.0)) == [
+    assert wire(dev.handle(frame(0x03C, rtr=True, dlc=8), 0.0)) == [
         (0x03C, "00 00 40 3f 00 00 40 3f")]
     dev.handle(frame(0x027, "01 00 00 00"), 0.0)  # IDLE: no setpoint
-    assert wire(dev.handle(frame(0x03C, remote=True, dlc=8), 0.0)) == [
+    assert wire(dev.handle(frame(0x03C, rtr=True, dlc=8), 0.0)) == [
         (0x03C, "00 00 00 00 00 00 40 3f")]
 
 

@@ -70,6 +70,11 @@ class Run:
                 time.sleep(gap)
             self.proc.send_signal(sig)
 
+    def interrupted(self, *signals: signal.Signals, gap: float = 0.1) -> tuple[int, str, str]:
+        """:meth:`signal_when_moving`, then :meth:`finish`."""
+        self.signal_when_moving(*signals, gap=gap)
+        return self.finish()
+
     def finish(self, timeout: float = 60.0) -> tuple[int, str, str]:
         try:
             self.proc.wait(timeout=timeout)
@@ -112,9 +117,7 @@ def assert_at_rest_when_disarmed(truth: dict[str, float]) -> None:
 
 @pytest.mark.slow
 def test_sigint_on_a_moving_demo_stops_it_at_rest_then_disarms(tmp_path: Path) -> None:
-    run = demo(tmp_path)
-    run.signal_when_moving(signal.SIGINT)
-    status, out, err = run.finish()
+    status, out, err = demo(tmp_path).interrupted(signal.SIGINT)
     assert status == 130, err
     assert "Traceback" not in err
     assert "stop (SIGINT): from" in err and "interrupted (SIGINT: controlled stop, at rest" in err
@@ -145,9 +148,7 @@ def test_sigint_on_a_moving_demo_stops_it_at_rest_then_disarms(tmp_path: Path) -
 
 @pytest.mark.slow
 def test_a_second_sigint_disarms_at_once(tmp_path: Path) -> None:
-    run = demo(tmp_path)
-    run.signal_when_moving(signal.SIGINT, signal.SIGINT, gap=0.1)
-    status, out, err = run.finish()
+    status, out, err = demo(tmp_path).interrupted(signal.SIGINT, signal.SIGINT, gap=0.1)
     assert status == 130 and "Traceback" not in err
     result = json.loads(out)
     assert result["stop"]["outcome"] == "disarmed at once"
@@ -160,9 +161,7 @@ def test_a_second_sigint_disarms_at_once(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_sigterm_is_the_same_stop_with_status_143(tmp_path: Path) -> None:
-    run = demo(tmp_path)
-    run.signal_when_moving(signal.SIGTERM)
-    status, out, err = run.finish()
+    status, out, err = demo(tmp_path).interrupted(signal.SIGTERM)
     assert status == 143, err
     result = json.loads(out)
     assert result["stop"]["why"] == "SIGTERM" and result["stop"]["outcome"] == "at rest"
@@ -171,9 +170,7 @@ def test_sigterm_is_the_same_stop_with_status_143(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_hil_drive_stops_the_same_way(tmp_path: Path) -> None:
-    run = drive(tmp_path)
-    run.signal_when_moving(signal.SIGINT)
-    status, out, err = run.finish()
+    status, out, err = drive(tmp_path).interrupted(signal.SIGINT)
     assert status == 130, err
     assert "hil drive: interrupted (SIGINT: controlled stop, at rest" in err
     assert json.loads(out)["stop"]["outcome"] == "at rest"

@@ -52,6 +52,24 @@ def within(params: dict, truth: dict[str, float], friction: float) -> None:
     assert params["viscous"] == pytest.approx(truth["viscous"], rel=0.10)
 
 
+# A run's options: the realistic robot, its plant set to TRUTH.
+REAL_TRUTH = ["--config", "config/robot-real.yaml",
+              *[a for s in truth_sets(TRUTH) for a in ("--set", s)]]
+
+
+def identified_within_truth(log: Path) -> tuple[subprocess.CompletedProcess[str], dict, float]:
+    """``hil identify LOG --json`` of a REAL_TRUTH run, its estimates checked against the truth;
+    returns the process, its JSON and the friction truth."""
+    out = hil("identify", str(log), "--json")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    params = {k: v["value"] for k, v in data["params"].items()}
+    cfg = config.load("identify", config.CONFIG_DIR / "robot-real.yaml", truth_sets(TRUTH))
+    friction = friction_truth(cfg, TRUTH["mass"])
+    within(params, TRUTH, friction)
+    return out, data, friction
+
+
 def feedback_arrays(result):  # type: ignore[no-untyped-def]
     fb = result.feedback if result.feedback is not None else result.state
     return ((fb[3] + B * fb[4]) / R, (fb[3] - B * fb[4]) / R, fb[0], fb[1], fb[2])
@@ -133,16 +151,10 @@ def test_a_log_that_barely_moves_is_refused() -> None:
 
 def test_the_command_on_a_sim_log_and_its_refusals(tmp_path: Path) -> None:
     log = tmp_path / "run.mcap"
-    done = hil("sim", "--case", "identify", "--config", "config/robot-real.yaml",
-               *[a for s in truth_sets(TRUTH) for a in ("--set", s)], "--log", str(log))
+    done = hil("sim", "--case", "identify", *REAL_TRUTH, "--log", str(log))
     assert done.returncode == 0, done.stderr
-    out = hil("identify", str(log), "--json")
-    assert out.returncode == 0, out.stderr
-    data = json.loads(out.stdout)
-    params = {k: v["value"] for k, v in data["params"].items()}
-    cfg = config.load("identify", config.CONFIG_DIR / "robot-real.yaml", truth_sets(TRUTH))
-    within(params, TRUTH, friction_truth(cfg, TRUTH["mass"]))
-    assert data["robot"]["robot.mass"] == params["mass"]
+    out, data, _ = identified_within_truth(log)
+    assert data["robot"]["robot.mass"] == data["params"]["mass"]["value"]
     assert set(data["fit"]) >= {"blocks", "r2", "rms_residual", "delay_s", "limited_cycles"}
     assert "robot.mass" in out.stderr and "95 % interval" in out.stderr
     assert data["fit"]["limited_cycles"] == 0  # the drivers' speed limit is far above the run's
@@ -175,9 +187,7 @@ def test_the_command_on_a_sim_log_and_its_refusals(tmp_path: Path) -> None:
 
 def test_write_updates_the_robot_file_in_place_with_a_diff(tmp_path: Path) -> None:
     log = tmp_path / "run.mcap"
-    assert hil("sim", "--case", "identify", "--config", "config/robot-real.yaml",
-               *[a for s in truth_sets(TRUTH) for a in ("--set", s)],
-               "--log", str(log)).returncode == 0
+    assert hil("sim", "--case", "identify", *REAL_TRUTH, "--log", str(log)).returncode == 0
     robot = tmp_path / "robot.yaml"
     shutil.copy(ROOT / "config" / "robot.yaml", robot)
     before = robot.read_text()
@@ -228,17 +238,9 @@ def test_demo_on_a_bus_identifies_and_restores_case_two(tmp_path: Path) -> None:
     identified from the controller's log alone; case II with the identified model tracks
     within 10 % of the exact model."""
     log = tmp_path / "run.mcap"
-    real = ["--config", "config/robot-real.yaml"]
-    sets = [a for s in truth_sets(TRUTH) for a in ("--set", s)]
-    demo = hil("demo", "--case", "identify", *real, *sets, "--log", str(log), "--json")
+    demo = hil("demo", "--case", "identify", *REAL_TRUTH, "--log", str(log), "--json")
     assert demo.returncode == 0, demo.stderr
-    out = hil("identify", str(log), "--json")
-    assert out.returncode == 0, out.stderr
-    data = json.loads(out.stdout)
-    params = {k: v["value"] for k, v in data["params"].items()}
-    cfg = config.load("identify", config.CONFIG_DIR / "robot-real.yaml", truth_sets(TRUTH))
-    fc = friction_truth(cfg, TRUTH["mass"])
-    within(params, TRUTH, fc)
+    _, data, fc = identified_within_truth(log)
 
     def case2(model: dict[str, float]) -> float:
         over = truth_sets(TRUTH) + [f"{k}={v}" for k, v in model.items()]

@@ -6,6 +6,7 @@ import copy
 
 import numpy as np
 import pytest
+from variants import variants
 
 from hil import config
 from hil.batch import COLUMNS, param_matrix
@@ -14,20 +15,6 @@ from hil.simulate import batch_columns, simulate, simulate_batch
 pytest.importorskip("numba")
 
 MEASURES = [c for c in COLUMNS if c != "finite"]
-
-
-def _variants(base: dict, changes: list[dict[str, float]]) -> list[dict]:
-    out = []
-    for change in changes:
-        cfg = copy.deepcopy(base)
-        for key, value in change.items():
-            *parents, leaf = key.split(".")
-            node = cfg
-            for part in parents:
-                node = node[part]
-            node[leaf] = value
-        out.append(cfg)
-    return out
 
 
 CHANGES = [
@@ -58,7 +45,7 @@ def test_kernel_rows_equal_the_numpy_batch(model: str, integrator: str, substeps
     base = config.load("case2", overrides=[f"control.model={model}",
                                             f"plant.integrator={integrator}",
                                             f"plant.substeps={substeps}"])
-    cfgs = _variants(base, CHANGES)
+    cfgs = variants(base, CHANGES)
     params = param_matrix(cfgs)
     _assert_rows_equal(batch_columns(base, params, "kernel"),
                        batch_columns(base, params, "numpy"))
@@ -67,7 +54,7 @@ def test_kernel_rows_equal_the_numpy_batch(model: str, integrator: str, substeps
 @pytest.mark.parametrize("case", ["case1", "rest"])
 def test_kernel_rows_equal_on_other_cases(case: str) -> None:
     base = config.load(case)
-    params = param_matrix(_variants(base, CHANGES))
+    params = param_matrix(variants(base, CHANGES))
     _assert_rows_equal(batch_columns(base, params, "kernel"),
                        batch_columns(base, params, "numpy"))
 
@@ -76,7 +63,7 @@ def test_kernel_rows_equal_scalar_runs() -> None:
     """Against the scalar run of each variant too, v_min differing between them (each variant
     hands over to the rest law at its own v_min, as its scalar run does)."""
     base = config.load("case2", overrides=["plant.integrator=euler", "plant.substeps=1"])
-    cfgs = _variants(base, [{}, {"control.v_min": 0.3}, {"control.v_min": 0.02,
+    cfgs = variants(base, [{}, {"control.v_min": 0.3}, {"control.v_min": 0.02,
                                                          "robot.mass": 30.0}])
     rows = simulate_batch(cfgs, engine="kernel")
     for cfg, row in zip(cfgs, rows):
@@ -93,7 +80,7 @@ def test_kernel_rows_equal_scalar_runs() -> None:
 def test_a_variant_that_diverges_is_flagged_alike() -> None:
     """Gains far out of the stable region: non-finite or huge states, same flags and values."""
     base = config.load("case2", overrides=["control.model=kinematic"])
-    cfgs = _variants(base, [{}, {"control.gains.k0": 5e4, "control.gains.k1": 1e-3,
+    cfgs = variants(base, [{}, {"control.gains.k0": 5e4, "control.gains.k1": 1e-3,
                                  "limits.wheel_speed": 1e4}])
     params = param_matrix(cfgs)
     kern, ref = batch_columns(base, params, "kernel"), batch_columns(base, params, "numpy")

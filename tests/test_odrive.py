@@ -13,6 +13,7 @@ from collections.abc import Iterable
 
 import can
 import pytest
+from frames import MIRRORED_GEARED, PLAIN, frame
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -28,29 +29,6 @@ from drivers.odrive import (
     decode_heartbeat,
     error_names,
 )
-
-PLAIN = WheelMount()
-MIRRORED_GEARED = WheelMount(direction=-1, gear_ratio=2.0)
-
-
-def frame(
-    arb: int,
-    hexdata: str = "",
-    *,
-    rtr: bool = False,
-    ext: bool = False,
-    stamp: float = 0.0,
-    dlc: int | None = None,
-) -> can.Message:
-    data = bytes.fromhex(hexdata)
-    return can.Message(
-        arbitration_id=arb,
-        data=data,
-        is_extended_id=ext,
-        is_remote_frame=rtr,
-        timestamp=stamp,
-        dlc=len(data) if dlc is None else dlc,
-    )
 
 
 def wire(msgs: Iterable[can.Message]) -> list[tuple[int, str, bool]]:

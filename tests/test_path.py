@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from refusals import naming, refused
 from test_cli_sim import hil
 
 from hil import config
@@ -98,13 +99,7 @@ def test_a_malformed_path_is_refused_in_one_line_naming_file_and_row(
     tmp_path: Path, text: str, words: list[str]
 ) -> None:
     path = write(tmp_path, text)
-    proc = hil("sim", "--path", path)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
-    assert path in lines[0]
-    for w in words:
-        assert w in lines[0], lines[0]
+    refused(["sim", "--path", path], [Path(path)], naming(path, *words))
 
 
 def test_demo_drives_a_path_from_a_file(tmp_path: Path) -> None:

@@ -44,6 +44,11 @@ class FakeHost:
     def is_armed(self) -> bool:
         return self.feedback.armed
 
+    def set_state(self, state: str) -> None:
+        """What the driver reports: armed in CLOSED_LOOP_CONTROL, disarmed in any other."""
+        self.feedback.state = state
+        self.feedback.armed = state == "CLOSED_LOOP_CONTROL"
+
     def fault(self) -> str | None:
         return self.error
 
@@ -174,8 +179,7 @@ def test_a_quiet_bus_is_said_so() -> None:
 def test_a_driver_error_stops_and_a_reboot_is_not_rearmed_by_default() -> None:
     r, hosts, wall, _ = make()
     r.step(0.0)
-    hosts[1].feedback.armed = False
-    hosts[1].feedback.state = "IDLE"
+    hosts[1].set_state("IDLE")
     hosts[1].feedback.errors = ["DRV_FAULT"]
     hosts[1].error = "node 0: axis error 0x00000020 DRV_FAULT"
     tick(hosts, wall)
@@ -184,8 +188,7 @@ def test_a_driver_error_stops_and_a_reboot_is_not_rearmed_by_default() -> None:
 
     r, hosts, wall, _ = make()
     r.step(0.0)
-    hosts[0].feedback.armed = False
-    hosts[0].feedback.state = "IDLE"  # no error: a reboot
+    hosts[0].set_state("IDLE")  # no error: a reboot
     tick(hosts, wall)
     assert r.step(DT) == STOP and r.stop_index == 0
     assert r.stop_why == (
@@ -198,16 +201,14 @@ def test_a_driver_error_stops_and_a_reboot_is_not_rearmed_by_default() -> None:
 def test_a_rebooted_driver_is_rearmed_when_configured() -> None:
     r, hosts, wall, sink = make(rearm_after_reboot=True)
     r.step(0.0)
-    hosts[0].feedback.armed = False
-    hosts[0].feedback.state = "IDLE"
+    hosts[0].set_state("IDLE")
     t = 0.0
     verdicts = []
     for k in range(10):
         t += DT
         tick(hosts, wall)
         if k == 6:
-            hosts[0].feedback.armed = True
-            hosts[0].feedback.state = "CLOSED_LOOP_CONTROL"
+            hosts[0].set_state("CLOSED_LOOP_CONTROL")
         verdicts.append(r.step(t))
     assert verdicts == [ZERO] * 6 + [RUN] * 4
     assert hosts[0].armed_frames == ["torque"] and len(r.sent) == 1
@@ -219,8 +220,7 @@ def test_a_rebooted_driver_is_rearmed_when_configured() -> None:
 def test_a_rearm_that_does_not_take_stops() -> None:
     r, hosts, wall, _ = make(rearm_after_reboot=True)
     r.step(0.0)
-    hosts[0].feedback.armed = False
-    hosts[0].feedback.state = "IDLE"
+    hosts[0].set_state("IDLE")
     t = 0.0
     while (v := r.step(t := t + DT)) != STOP:
         tick(hosts, wall)

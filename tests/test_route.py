@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from refusals import naming, refused
 from test_cli_sim import hil
 
 from hil import config
@@ -200,13 +201,7 @@ def test_a_bad_route_is_refused_in_one_line_naming_the_pose(
     tmp_path: Path, route: str, words: list[str]
 ) -> None:
     case = write_case(tmp_path, route)
-    proc = hil("sim", "--case", case)
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
-    assert case in lines[0]
-    for w in words:
-        assert w in lines[0], lines[0]
+    refused(["sim", "--case", case], [Path(case)], naming(case, *words))
 
 
 def test_a_timed_pose_is_reached_at_its_time() -> None:

@@ -11,6 +11,7 @@ from pathlib import Path
 import can
 import pytest
 from mcap.reader import make_reader
+from mcap_checks import damaged
 
 from hil.cli import main
 from hil.sessionlog import SessionLog, load
@@ -44,11 +45,7 @@ def good(tmp_path_factory: pytest.TempPathFactory) -> bytes:
 
 def _flip(data: bytes) -> bytes:
     """Damage the middle of the first chunk: its CRC no longer matches."""
-    start = data.index(b"zstd")
-    out = bytearray(data)
-    for i in range(start + 200, start + 260):
-        out[i] ^= 0x5A
-    return bytes(out)
+    return damaged(data, data.index(b"zstd") + 200)
 
 
 CASES: dict[str, tuple[Callable[[bytes], bytes] | None, str]] = {
@@ -105,15 +102,11 @@ def test_truncated_after_complete_chunks_is_read_and_said(good: bytes, tmp_path:
 
 def test_damaged_file_salvaged_on_request(good: bytes, tmp_path: Path) -> None:
     path = tmp_path / "damaged.mcap"
-    data = bytearray(good)
     # Damage the last chunk only: everything before it survives a salvage.
     summary = make_reader(io.BytesIO(good)).get_summary()
     assert summary is not None
     last = summary.chunk_indexes[-1]
-    middle = last.chunk_start_offset + last.chunk_length // 2
-    for i in range(middle, middle + 20):
-        data[i] ^= 0x5A
-    path.write_bytes(bytes(data))
+    path.write_bytes(damaged(good, last.chunk_start_offset + last.chunk_length // 2, 20))
     assert hil("repair", str(path)).returncode == 2
     proc = hil("repair", "--salvage", str(path), str(tmp_path / "saved.mcap"))
     assert proc.returncode == 0, proc.stderr

@@ -5,15 +5,13 @@ from __future__ import annotations
 
 import importlib
 import json
-import os
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from processes import kill_9_after
 
 from hil.sessionlog import LogFileError, load, repair
 
@@ -50,12 +48,7 @@ def killed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, float]:
                             text=True)
     assert proc.stdout is not None
     assert proc.stdout.readline().strip() == "logging"
-    time.sleep(3.0)
-    kill_time = time.time()
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=10)
-    assert proc.returncode == -signal.SIGKILL
-    return path, kill_time
+    return path, kill_9_after(proc, 3.0, reap_timeout=10)
 
 
 def hil(*args: str) -> subprocess.CompletedProcess[str]:
