@@ -30,6 +30,7 @@ import numpy as np
 import pytest
 from conftest import RunningPlant
 from processes import BusListener, hil, sets
+from virtual_drive import assert_completed_at_rest, assert_tracks_offline, drive_once, make_drive
 
 from drivers.cia402 import (
     EMCY_SYNC_TIMEOUT,
@@ -44,9 +45,9 @@ from drivers.cia402 import (
     sync_frame,
 )
 from hil import config
-from hil.bridge.bus import BusSpec, open_bus
+from hil.bridge.bus import open_bus
 from hil.bridge.census import Census
-from hil.bridge.drive import Drive, DriveFault, DriveOptions
+from hil.bridge.drive import Drive, DriveFault
 from hil.bridge.plant import Plant
 from hil.bridge.wheels import configured_wheels, make_host
 from hil.cli import main
@@ -57,9 +58,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CIA402 = str(ROOT / "config" / "robot-cia402.yaml")
 MIXED = str(ROOT / "config" / "robot-mixed.yaml")
 SHORT = ["control.settle_time=0.5"]
-# The plant thread shares this (busy, two-CPU) machine with the loop: a thread starved for
-# a hundred ms is not a silent driver.
-LENIENT = 0.25
 _names = itertools.count()
 
 
@@ -72,25 +70,6 @@ def start_plant(plant_thread) -> Callable[..., RunningPlant]:
     return start
 
 
-def make_drive(robot: str, spec: BusSpec, case: str, overrides: list[str], bus: can.BusABC,
-               **options: float) -> Drive:
-    cfg = config.load(case, robot, overrides)
-    options.setdefault("feedback_timeout", LENIENT)
-    return Drive(cfg, bus, spec, DriveOptions.from_config(cfg, **options))
-
-
-def drive_once(robot: str, spec: BusSpec, case: str, overrides: list[str],
-               **options: float) -> Drive:
-    bus = open_bus(spec)
-    try:
-        drive = make_drive(robot, spec, case, overrides, bus, **options)
-        with contextlib.suppress(DriveFault):
-            drive.session()
-    finally:
-        bus.shutdown()
-    return drive
-
-
 def cia402_devices(plant: Plant) -> list[Cia402Device]:
     return [ew.device for ew in plant.wheels if isinstance(ew.device, Cia402Device)]
 
@@ -98,29 +77,14 @@ def cia402_devices(plant: Plant) -> list[Cia402Device]:
 @pytest.mark.slow
 def test_case_ii_over_cia402_tracks_as_over_odrive(start_plant) -> None:
     plant = start_plant(CIA402, "case2", SHORT)
-    drive = drive_once(CIA402, plant.spec, "case2", SHORT)
-    s = drive.summary()
-    assert s["completed"] and s["fault"] is None, s["fault"]
+    drive = drive_once(plant.spec, "case2", SHORT, CIA402)
     truth = plant.plant.summary()["truth"]
-    end = drive.ref[0][-1], drive.ref[4][-1]
-    assert np.hypot(truth["x"] - end[0], truth["y"] - end[1]) < 0.02
-    assert s["end_error_m"] < 0.02
-    assert abs(truth["v"]) < 5e-3 and abs(truth["w"]) < 5e-3
+    s = assert_completed_at_rest(drive, truth)
     # Odometry against the truth: 4096 increments per turn are 0.13 mm of wheel travel.
     assert np.hypot(s["final"]["x"] - truth["x"], s["final"]["y"] - truth["y"]) < 1e-3
 
     # The same tracking as the offline run (and so as over ODrive, tests/test_bridge_virtual).
-    sim = simulate(config.load("case2", CIA402, SHORT))
-    k = drive.record.indices()
-    dev = np.hypot(
-        drive.record.column("x") - sim.state[0, k], drive.record.column("y") - sim.state[1, k]
-    )
-    assert np.sqrt(np.mean(dev**2)) < 3e-3, f"max {dev.max()}"
-    for span in ("plan", "run"):
-        for out in ("x", "y", "norm"):
-            assert s["measures"][span][out]["rmse"] == pytest.approx(
-                sim.measures[span][out]["rmse"], abs=3e-3
-            )
+    assert_tracks_offline(drive, simulate(config.load("case2", CIA402, SHORT)))
     # About 35 cycles of bring-up (one SDO each, then the 402 state machine).
     assert 25 <= s["arm_cycles"] <= 80 and s["arm_time_s"] < 1.0
     cycles = s["loop"]["cycles"]
@@ -147,7 +111,7 @@ def test_mixed_robot_completes_the_rest_case(start_plant) -> None:
     # test above has it in torque), the ODrive in velocity control.
     kinematic = [*SHORT, "control.model=kinematic"]
     plant = start_plant(MIXED, "rest", kinematic)
-    drive = drive_once(MIXED, plant.spec, "rest", kinematic)
+    drive = drive_once(plant.spec, "rest", kinematic, MIXED)
     s = drive.summary()
     assert s["completed"] and s["fault"] is None, s["fault"]
     assert [(d["driver"], d["node_id"]) for d in s["drivers"]] == [("cia402", 2), ("odrive", 1)]
@@ -199,7 +163,7 @@ def test_drive_in_fault_refuses_to_enable_naming_the_node(start_plant, capsys) -
 
 def test_absent_node_is_named_by_its_heartbeat_id(start_plant) -> None:
     plant = start_plant(CIA402, "rest", ["wheels.right.node_id=5"])  # node 2 is not there
-    drive = drive_once(CIA402, plant.spec, "rest", [], wait_timeout=0.4)
+    drive = drive_once(plant.spec, "rest", [], CIA402, wait_timeout=0.4)
     assert drive.fault is not None and drive.fault.node_id == 2
     assert str(drive.fault) == (
         f"node 2 (right wheel, cia402): no heartbeat (id 0x702) within 0.4 s: is it powered, "
@@ -216,7 +180,7 @@ def test_sync_loss_quick_stops_the_emulated_drives(start_plant) -> None:
     sniffer = open_bus(plant.spec)
     bus = open_bus(plant.spec)
     try:
-        drive = make_drive(CIA402, plant.spec, "case2", [], bus)
+        drive = make_drive(plant.spec, "case2", [], bus, CIA402)
         t = threading.Thread(target=_session, args=(drive,))
         t.start()
         devices = cia402_devices(plant.plant)

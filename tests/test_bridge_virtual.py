@@ -10,7 +10,6 @@ machine's scheduling stalls; so the estimated path stays within 3 mm RMS of the 
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import threading
 import time
@@ -19,19 +18,17 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 from conftest import RunningPlant
+from virtual_drive import LENIENT, assert_completed_at_rest, assert_tracks_offline, drive_once
 
 from drivers.base import WheelMount
 from drivers.odrive import OdriveHost
 from hil import config
-from hil.bridge.bus import BusSpec, open_bus
-from hil.bridge.drive import Drive, DriveFault, DriveOptions
+from hil.bridge.bus import open_bus
+from hil.bridge.drive import Drive, DriveOptions
 from hil.cli import main
 from hil.simulate import simulate
 
 SHORT = ["control.settle_time=0.5"]
-# The plant thread shares this (busy, two-CPU) machine with the loop: a thread starved for
-# a hundred ms is not a silent driver.
-LENIENT = 0.25
 _names = itertools.count()
 
 
@@ -44,45 +41,17 @@ def start_plant(plant_thread) -> Callable[..., RunningPlant]:
     return start
 
 
-def drive_once(spec: BusSpec, case: str, overrides: list[str], **options: float) -> Drive:
-    cfg = config.load(case, overrides=overrides)
-    bus = open_bus(spec)
-    try:
-        options.setdefault("feedback_timeout", LENIENT)
-        drive = Drive(cfg, bus, spec, DriveOptions.from_config(cfg, **options))
-        with contextlib.suppress(DriveFault):
-            drive.session()
-    finally:
-        bus.shutdown()
-    return drive
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["case2", "rest"])
 def test_drive_and_plant_complete_the_case(start_plant, case: str) -> None:
     plant = start_plant(case, SHORT)
     drive = drive_once(plant.spec, case, SHORT)
-    s = drive.summary()
-    assert s["completed"] and s["fault"] is None, s["fault"]
     truth = plant.plant.summary()["truth"]
-    end = drive.ref[0][-1], drive.ref[4][-1]
-    assert np.hypot(truth["x"] - end[0], truth["y"] - end[1]) < 0.02
-    assert s["end_error_m"] < 0.02
-    assert abs(truth["v"]) < 5e-3 and abs(truth["w"]) < 5e-3  # 0.5 s into the rest hold
+    s = assert_completed_at_rest(drive, truth)  # 0.5 s into the rest hold
     # The odometry agrees with the truth (same wheels, no slip): micrometres.
     assert np.hypot(s["final"]["x"] - truth["x"], s["final"]["y"] - truth["y"]) < 1e-4
 
-    sim = simulate(config.load(case, overrides=SHORT))
-    k = drive.record.indices()
-    dev = np.hypot(
-        drive.record.column("x") - sim.state[0, k], drive.record.column("y") - sim.state[1, k]
-    )
-    assert np.sqrt(np.mean(dev**2)) < 3e-3, f"max {dev.max()}"
-    for span in ("plan", "run"):
-        for out in ("x", "y", "norm"):
-            assert s["measures"][span][out]["rmse"] == pytest.approx(
-                sim.measures[span][out]["rmse"], abs=3e-3
-            )
+    assert_tracks_offline(drive, simulate(config.load(case, overrides=SHORT)))
     fr = s["frames"]
     assert fr["sent"] > 2 * s["samples"] and fr["received"] > 2 * s["samples"]
     assert fr["ignored"] == 0 and fr["send_failed"] == 0

@@ -87,6 +87,12 @@ class Rig:
         for b in (self.hbus, self.dbus, self.sniffer):
             b.shutdown()
 
+    def __enter__(self) -> Rig:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def _send(self, bus: can.BusABC, msgs: Iterable[can.Message]) -> None:
         for m in msgs:
             m.timestamp = self.now
@@ -123,6 +129,13 @@ class Rig:
             self.cycle()
         raise AssertionError(f"bring-up still running: {self.host.arming_step()}")
 
+    def arm_refusal(self, mode: str = "torque") -> str:
+        """Arms; the bring-up must end in an error, which is returned."""
+        self.arm(mode)
+        error = self.host.arm_error()
+        assert error is not None, "armed"
+        return error
+
     def sent_by_host(self, start: int = 0) -> list[tuple[int, str]]:
         n = self.host.node_id
         return [(m.arbitration_id, bytes(m.data).hex()) for m in self.traffic[start:]
@@ -135,10 +148,9 @@ class Rig:
 
 @pytest.fixture
 def rig() -> Iterable[Rig]:
-    r = Rig(host(5, MIRRORED_GEARED, rated_torque_mnm=500),
-            Cia402Device(5, increments_per_rev=4096, rated_torque_mnm=500))
-    yield r
-    r.close()
+    with Rig(host(5, MIRRORED_GEARED, rated_torque_mnm=500),
+             Cia402Device(5, increments_per_rev=4096, rated_torque_mnm=500)) as r:
+        yield r
 
 
 # --- codec, byte for byte --------------------------------------------------------------------
@@ -374,14 +386,11 @@ def test_torque_commands_reach_the_motor_scaled(rig: Rig) -> None:
 
 
 def test_command_limits_and_plain_rpdo_literal() -> None:
-    r = Rig(host(5, torque_limit=0.5), Cia402Device(5, increments_per_rev=4096))
-    try:
+    with Rig(host(5, torque_limit=0.5), Cia402Device(5, increments_per_rev=4096)) as r:
         r.arm()
         assert wire(r.host.command_frames(0.25)) == [(0x205, "0f00fa00")]  # 250 per-mille
         assert wire(r.host.command_frames(3.0)) == [(0x205, "0f00f401")]  # clamped: 500
         assert wire(r.host.command_frames(-3.0)) == [(0x205, "0f000cfe")]  # -500
-    finally:
-        r.close()
 
 
 def test_feedback_through_the_bus(rig: Rig) -> None:
@@ -429,8 +438,7 @@ def test_drive_in_fault_refuses_to_enable(rig: Rig) -> None:
     d = rig.device
     assert d is not None
     d.inject_fault(0x3210, persistent=True)
-    rig.arm()
-    assert rig.host.arm_error() == (
+    assert rig.arm_refusal() == (
         "node 5: stays in FAULT, fault reset refused for 0.5 s: EMCY 0x3210 DC link "
         "over-voltage (error register 0x05)")
     assert not rig.host.arming_done() and not rig.host.is_armed()
@@ -447,8 +455,7 @@ def test_fault_seen_before_listening_is_named_from_0x603f(rig: Rig) -> None:
     assert d is not None
     d.inject_fault(0x4310, persistent=True)
     d.tick(0.0)  # the EMCY went out before the host listened
-    rig.arm()
-    assert rig.host.arm_error() == (
+    assert rig.arm_refusal() == (
         "node 5: stays in FAULT, fault reset refused for 0.5 s: error code 0x4310 excess "
         "temperature drive")
 
@@ -463,65 +470,45 @@ def test_transient_fault_is_reset_during_bring_up(rig: Rig) -> None:
 
 
 def test_sdo_abort_during_bring_up_names_the_object() -> None:
-    r = Rig(host(5), Cia402Device(5, supported_modes=(MODE_CSV,)))
-    try:
-        r.arm("torque")
-        assert r.host.arm_error() == (
+    with Rig(host(5), Cia402Device(5, supported_modes=(MODE_CSV,))) as r:
+        assert r.arm_refusal("torque") == (
             "node 5: SDO write 0x6060:00 (modes of operation) = 10 refused: abort 0x06090030 "
             "(value range of parameter exceeded)")
         assert r.host.fault() == r.host.arm_error()
         assert r.host.command_frames(1.0) == []
-    finally:
-        r.close()
 
 
 def test_rated_torque_mismatch_is_refused() -> None:
-    r = Rig(host(5, rated_torque_mnm=1000), Cia402Device(5, rated_torque_mnm=800))
-    try:
-        r.arm()
-        assert r.host.arm_error() == (
+    with Rig(host(5, rated_torque_mnm=1000), Cia402Device(5, rated_torque_mnm=800)) as r:
+        assert r.arm_refusal() == (
             "node 5: 0x6076:00 (motor rated torque) reads 800 mN m but the scaling says 1000 "
             "mN m: every torque would be off by 0.8x")
-    finally:
-        r.close()
 
 
 def test_missing_node_times_out_naming_it() -> None:
-    r = Rig(host(7), None)
-    try:
-        r.arm()
-        assert r.host.arm_error() == (
+    with Rig(host(7), None) as r:
+        assert r.arm_refusal() == (
             "node 7: no answer to SDO read 0x6076:00 (motor rated torque) after 3 tries of "
             "0.05 s (node missing, wrong node id or bitrate?)")
         assert [d for i, d in r.sent_by_host() if i == 0x607] == ["4076600000000000"] * 3
-    finally:
-        r.close()
-    r = Rig(host(7, reset_communication=True), None)
-    try:
-        r.arm()
-        assert r.host.arm_error() == (
+    with Rig(host(7, reset_communication=True), None) as r:
+        assert r.arm_refusal() == (
             "node 7: no boot-up message (id 0x707) within 1 s of NMT reset communication "
             "(node missing, wrong node id or bitrate?)")
-    finally:
-        r.close()
 
 
 def test_reset_communication_waits_for_boot_up() -> None:
     d = Cia402Device(5)
-    r = Rig(host(5, reset_communication=True), d)
-    try:
+    with Rig(host(5, reset_communication=True), d) as r:
         assert r.arm() > 0 and r.host.is_armed()
         assert r.sent_by_host()[0] == (0x000, "8205")
         assert [bytes(m.data).hex() for m in r.traffic if m.arbitration_id == 0x705][:2] == [
             "00", "00"]  # power-on, then the reset's boot-up message
-    finally:
-        r.close()
 
 
 def test_no_sync_during_bring_up_is_explained(rig: Rig) -> None:
     rig.sync = False
-    rig.arm()
-    assert rig.host.arm_error() == (
+    assert rig.arm_refusal() == (
         "node 5: no statusword TPDO1 (id 0x185) within 0.5 s of NMT start: is SYNC (id 0x080) "
         "being sent every cycle?")
 

@@ -21,18 +21,6 @@ from conftest import IN_PROCESS_DEMO
 
 from drivers import registry
 from drivers.base import WheelFeedback, WheelMount
-from drivers.registry import (
-    Command,
-    CommandFrameError,
-    DeviceSettings,
-    DriverKind,
-    Heard,
-    HostLimits,
-    Listener,
-    Wheel,
-    WheelConfigError,
-    WheelField,
-)
 from hil import config
 from hil.bridge.census import Census
 from hil.bridge.replay import CommandGuard
@@ -58,7 +46,7 @@ def _msg(arb: int, data: bytes, now: float = 0.0) -> can.Message:
 
 
 class ToyHost:
-    def __init__(self, node_id: int, mount: WheelMount, limits: HostLimits) -> None:
+    def __init__(self, node_id: int, mount: WheelMount, limits: registry.HostLimits) -> None:
         self.node_id, self.mount, self.limits = node_id, mount, limits
         self.feedback = WheelFeedback()
         self.mode: str | None = None
@@ -118,7 +106,7 @@ class ToyHost:
 class ToyDevice:
     firmware = "toy"
 
-    def __init__(self, node_id: int, settings: DeviceSettings) -> None:
+    def __init__(self, node_id: int, settings: registry.DeviceSettings) -> None:
         self.node_id, self.s = node_id, settings
         self.silent = False
         self.turns = self.turns_per_s = 0.0
@@ -191,7 +179,7 @@ class ToyDevice:
         self.turns, self.turns_per_s = turns, turns_per_s
 
 
-class _ToyListener(Listener):
+class _ToyListener(registry.Listener):
     def __init__(self, configured: Mapping[int, str]) -> None:
         self.configured = dict(configured)
         self.states: dict[int, int] = {}
@@ -202,54 +190,56 @@ class _ToyListener(Listener):
             return True
         return False
 
-    def heard(self, duration: float, taken: set[int], ids: Any) -> list[Heard]:
-        return [Heard(n, {"node_id": n, "protocol": "toy",
+    def heard(self, duration: float, taken: set[int], ids: Any) -> list[registry.Heard]:
+        return [registry.Heard(n, {"node_id": n, "protocol": "toy",
                           "configured_as": self.configured.get(n), "state": STATES[s]},
                       f"node {n:2d}: toy, {STATES[s]}", {b + n for b in (CMD, ARM, STATE,
                                                                          FEEDBACK)})
                 for n, s in sorted(self.states.items())]
 
 
-class ToyKind(DriverKind):
+class ToyKind(registry.DriverKind):
     name = "toy"
     protocol = "Toy"
     node_ids = (1, 31)
-    fields: ClassVar[Mapping[str, WheelField]] = {
-        "toy_gain": WheelField("float", "toy: a key of this kind only")}
+    fields: ClassVar[Mapping[str, registry.WheelField]] = {
+        "toy_gain": registry.WheelField("float", "toy: a key of this kind only")}
 
     def parse(self, wheel: Mapping[str, Any], base_dir: str | None = None) -> Any:
         super().parse(wheel, base_dir)
         if wheel.get("toy_gain") is None:
-            raise WheelConfigError("toy_gain", "required for a toy wheel")
+            raise registry.WheelConfigError("toy_gain", "required for a toy wheel")
         return wheel["toy_gain"]
 
-    def make_host(self, wheel: Wheel, limits: HostLimits) -> ToyHost:
+    def make_host(self, wheel: registry.Wheel, limits: registry.HostLimits) -> ToyHost:
         return ToyHost(wheel.node_id, wheel.mount, limits)
 
-    def make_device(self, wheel: Wheel, settings: DeviceSettings) -> ToyDevice:
+    def make_device(self, wheel: registry.Wheel, settings: registry.DeviceSettings) -> ToyDevice:
         return ToyDevice(wheel.node_id, settings)
 
-    def can_ids(self, wheel: Wheel, bus_wide: bool = True) -> dict[int, str]:
+    def can_ids(self, wheel: registry.Wheel, bus_wide: bool = True) -> dict[int, str]:
         n = wheel.node_id
         return {b + n: f"toy {what} of node {n}"
                 for b, what in ((CMD, "command"), (ARM, "arm"), (STATE, "state"),
                                 (FEEDBACK, "feedback"))}
 
-    def decode_command(self, wheels: Sequence[Wheel], arbitration_id: int,
-                       data: bytes) -> Command | None:
+    def decode_command(self, wheels: Sequence[registry.Wheel], arbitration_id: int,
+                       data: bytes) -> registry.Command | None:
         if not CMD < arbitration_id < CMD + 32:
             return None
         if len(data) != _CMD.size:
-            raise CommandFrameError("toy command length", "toy command")
+            raise registry.CommandFrameError("toy command length", "toy command")
         value, mode = _CMD.unpack(data)
         if mode == 0:
-            return Command(arbitration_id - CMD, "torque", value, "toy command")
-        return Command(arbitration_id - CMD, "velocity", value * 2 * math.pi, "toy command")
+            return registry.Command(arbitration_id - CMD, "torque", value, "toy command")
+        return registry.Command(arbitration_id - CMD, "velocity", value * 2 * math.pi,
+                                "toy command")
 
-    def listener(self, configured: Mapping[int, str], wheels: Sequence[Wheel] = ()) -> Listener:
+    def listener(self, configured: Mapping[int, str],
+                 wheels: Sequence[registry.Wheel] = ()) -> registry.Listener:
         return _ToyListener(configured)
 
-    def malformed(self, wheel: Wheel, what: str, stranger: int,
+    def malformed(self, wheel: registry.Wheel, what: str, stranger: int,
                   rng: random.Random) -> tuple[int, bytes, bool, bool]:
         return (FEEDBACK + wheel.node_id, bytes(3), False, False)
 
