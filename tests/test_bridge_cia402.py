@@ -18,7 +18,6 @@ import contextlib
 import itertools
 import json
 import math
-import signal
 import subprocess
 import threading
 import time
@@ -29,7 +28,7 @@ import can
 import numpy as np
 import pytest
 from conftest import RunningPlant
-from processes import BusListener, hil, sets
+from processes import BusListener, drive_and_plant_results, hil, sets, terminated_json
 from virtual_drive import assert_completed_at_rest, assert_tracks_offline, drive_once, make_drive
 
 from drivers.cia402 import (
@@ -343,14 +342,8 @@ class Listener(BusListener):
 
 @pytest.fixture
 def rig(vcan_channel: str) -> Iterator[tuple[Listener, list[subprocess.Popen[str]]]]:
-    listener = Listener(vcan_channel)
-    procs: list[subprocess.Popen[str]] = []
-    yield listener, procs
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-        p.communicate(timeout=30)
-    listener.bus.shutdown()
+    with Listener(vcan_channel) as listener:
+        yield listener, listener.procs
 
 
 @pytest.mark.vcan
@@ -364,14 +357,7 @@ def test_vcan_cia402_plant_and_drive_processes_complete_a_case(rig) -> None:
     listener.until(listener.heard, START_S, plant)
     drive = hil("drive", "--bus", BUS, *case, "--wait", "60", "--json", fifo=50)
     procs.append(drive)
-    out, err = drive.communicate(timeout=START_S + 60)
-    assert drive.returncode == 0, err
-    plant.send_signal(signal.SIGTERM)
-    pout, perr = plant.communicate(timeout=60)
-    assert plant.returncode == 0, perr
-    d, p = json.loads(out), json.loads(pout)
-    assert d["completed"] and d["fault"] is None
-    assert d["end_error_m"] < 0.02
+    d, p = drive_and_plant_results(drive, plant, START_S + 60)
     plan = build_plan(config.load("rest", CIA402, VM_SHORT))
     rest = plan.sample(plan.t_end)
     truth = p["truth"]
@@ -401,15 +387,10 @@ def test_vcan_kill_9_of_the_drive_quick_stops_the_drives(rig) -> None:
     drive = hil("drive", "--bus", BUS, *case, "--wait", "60")
     procs.append(drive)
     listener.until(listener.enabled, START_S, drive)
-    listener.listen(0.5)  # let it drive a little
-    drive.send_signal(signal.SIGKILL)
-    drive.wait(timeout=30)
-    killed = time.monotonic()
+    killed = listener.kill_9(drive, after=0.5)  # let it drive a little
     # No disarm: only the drives' SYNC timeout (1 s here) stops them, with EMCY 0x8100.
     listener.until(listener.sync_timeouts, 10.0)
     assert time.monotonic() - killed < 1.0 + 1.5
-    plant.send_signal(signal.SIGTERM)
-    pout, _ = plant.communicate(timeout=60)
-    p = json.loads(pout)
+    p = terminated_json(plant)
     assert p["watchdog_trips"] == 2
     assert [dev["drive_state"] for dev in p["drivers"]] == [QUICK_STOP_ACTIVE] * 2

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 
 import can
 import pytest
-from processes import BusListener, hil, sets
+from processes import BusListener, drive_and_plant_results, hil, sets, terminated_json
 
 from drivers.base import WheelMount
 from drivers.odrive import OdriveHost
@@ -68,14 +68,8 @@ class Listener(BusListener):
 
 @pytest.fixture
 def rig(vcan_channel: str) -> Iterator[tuple[Listener, list[subprocess.Popen[str]]]]:
-    listener = Listener(vcan_channel)
-    procs: list[subprocess.Popen[str]] = []
-    yield listener, procs
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-        p.communicate(timeout=30)
-    listener.bus.shutdown()
+    with Listener(vcan_channel) as listener:
+        yield listener, listener.procs
 
 
 def start_plant(  # type: ignore[no-untyped-def]
@@ -99,14 +93,7 @@ def test_plant_and_drive_processes_complete_case_ii(rig) -> None:
         "drive", "--bus", BUS, "--case", "case2", *sets(SHORT), "--wait", "60", "--json", fifo=50
     )
     procs.append(drive)
-    out, err = drive.communicate(timeout=START_S + 60)
-    assert drive.returncode == 0, err
-    plant.send_signal(signal.SIGTERM)
-    pout, perr = plant.communicate(timeout=60)
-    assert plant.returncode == 0, perr
-    d, p = json.loads(out), json.loads(pout)
-    assert d["completed"] and d["fault"] is None
-    assert d["end_error_m"] < 0.02
+    d, p = drive_and_plant_results(drive, plant, START_S + 60)
     truth = p["truth"]
     plan = build_plan(config.load("case2"))
     rest = plan.sample(plan.t_end)  # (1.5, 0.5) and the stop's run-out straight ahead
@@ -128,16 +115,11 @@ def test_kill_9_of_the_drive_trips_the_plants_watchdogs(rig) -> None:
     drive = hil("drive", "--bus", BUS, "--case", "case2", *sets(LENIENT), "--wait", "60")
     procs.append(drive)
     listener.until(listener.armed, START_S, drive)
-    listener.listen(0.5)  # let it drive a little
-    drive.send_signal(signal.SIGKILL)
-    drive.wait(timeout=30)
-    killed = time.monotonic()
+    killed = listener.kill_9(drive, after=0.5)  # let it drive a little
     # The watchdog, then the next heartbeat (0.1 s period) reports IDLE + WATCHDOG.
     listener.until(listener.tripped, 10.0)
     assert time.monotonic() - killed < WATCHDOG_S + 0.1 + 1.0
-    plant.send_signal(signal.SIGTERM)
-    pout, _ = plant.communicate(timeout=60)
-    assert json.loads(pout)["watchdog_trips"] == 2
+    assert terminated_json(plant)["watchdog_trips"] == 2
 
 
 def test_kill_9_of_the_plant_stops_the_drive_naming_the_node(rig) -> None:
