@@ -26,6 +26,7 @@ import time
 from typing import Any
 
 import numpy as np
+from bench_rounds import alternate, ratios_to_baseline
 
 
 def _percentiles_ms(seconds: list[float]) -> dict[str, float]:
@@ -128,34 +129,13 @@ def _drive_run(index: int, seconds: float, rate_hz: float, seed: int) -> tuple[A
                               "planning_p50_s": g["planning_p50_s"]}
 
 
-def _lateness(lateness_ns: np.ndarray, misses: int) -> dict[str, Any]:
-    p50, p99 = np.percentile(lateness_ns, [50, 99])
-    return {"cycles": int(lateness_ns.size), "misses": misses, "lateness_p50_us": p50 / 1e3,
-            "lateness_p99_us": p99 / 1e3, "lateness_max_us": float(lateness_ns.max()) / 1e3}
-
-
 def lateness(rounds: int, seconds: float, rate_hz: float, seed: int) -> dict[str, Any]:
-    late: dict[str, list[np.ndarray]] = {"baseline": [], "goals": []}
-    misses = {"baseline": 0, "goals": 0}
-    rows = []
-    for i in range(rounds):
-        order = ("baseline", "goals") if i % 2 == 0 else ("goals", "baseline")
-        row: dict[str, Any] = {}
-        for variant in order:
-            stats, info = _drive_run(2 * i + len(row), seconds,
-                                     rate_hz if variant == "goals" else 0.0, seed + i)
-            late[variant].append(stats.lateness_ns())
-            misses[variant] += stats.misses
-            row[variant] = {**_lateness(stats.lateness_ns(), stats.misses), **info}
-        rows.append(row)
-    loop = {v: _lateness(np.concatenate(late[v]), misses[v]) for v in late}
+    def one(index: int, side: str) -> tuple[Any, dict[str, Any]]:
+        return _drive_run(index, seconds, rate_hz if side == "goals" else 0.0, seed + index // 2)
 
-    def ratio(key: str) -> float:
-        return max(1.0, loop["goals"][key]) / max(1.0, loop["baseline"][key])
-
+    loop, rows = alternate(rounds, "goals", one)
     return {"goal_rate_hz": rate_hz, "seconds": seconds, "loop": loop, "rounds": rows,
-            "ratios_goals_to_baseline": {k: ratio(f"lateness_{k}_us")
-                                         for k in ("p50", "p99", "max")}}
+            "ratios_goals_to_baseline": ratios_to_baseline(loop, "goals")}
 
 
 def run(argv: list[str]) -> dict[str, Any]:

@@ -39,7 +39,8 @@ from typing import Any
 
 import can
 import numpy as np
-from bench_log import control_step, cycle_frames  # the logging benchmark's cycle
+from bench_log import BenchCycle  # the logging benchmark's cycle
+from bench_rounds import add_round_options, lateness_figures
 
 from hil.rt import LoopStats, PeriodicLoop, RealtimeOptions
 from hil.sessionlog import LogFileError, LogReader, SessionLog
@@ -132,27 +133,15 @@ class Direct:
 
 def _loop_run(period: float, cycles: int, sink: Any, costs: list[int] | None,
               realtime: RealtimeOptions) -> LoopStats:
-    state = [0.0, 0.0, 0.1, 0.0, 0.0]
-    rx, tx = cycle_frames()
-    ref = [0.0] * 8
+    """The loop with, when ``sink`` is given, each cycle's logging timed as a whole."""
+    cycle = BenchCycle(period, phi=0.1)
     clock = time.perf_counter_ns
 
     def step(k: int, deadline: float) -> bool:
-        t = k * period
-        wake = time.monotonic()
-        right, left = control_step(t, state, period)
+        t, wake, right, left = cycle.control(k)
         if sink is not None and costs is not None:
             a = clock()
-            for msg in rx:
-                msg.timestamp = time.time()
-                sink.log_frame(msg, "rx")
-            for msg in tx:
-                sink.log_frame(msg, "tx", time.time())
-            ref[0], ref[4] = 0.1 * t, 0.05 * t
-            sink.log_reference(t, ref)
-            sink.log_state(t, *state)
-            sink.log_command(t, right, left, "N m", right, -left)
-            sink.log_loop(t, wake - deadline, time.monotonic() - wake, False)
+            cycle.log(sink, t, wake, deadline, right, left)
             costs.append(clock() - a)
         return True
 
@@ -160,10 +149,9 @@ def _loop_run(period: float, cycles: int, sink: Any, costs: list[int] | None,
 
 
 def _lateness(lateness_ns: np.ndarray, misses: int, period: float) -> dict[str, Any]:
-    p50, p99 = np.percentile(lateness_ns, [50, 99])
-    return {"cycles": int(lateness_ns.size), "misses": misses, "lateness_p50_us": p50 / 1e3,
-            "lateness_p99_us": p99 / 1e3, "lateness_max_us": float(lateness_ns.max()) / 1e3,
-            "lateness_p99_pct_of_period": 100 * p99 * 1e-9 / period}
+    figures = lateness_figures(lateness_ns, misses)
+    p99_s = figures["lateness_p99_us"] * 1e-6
+    return {**figures, "lateness_p99_pct_of_period": 100 * p99_s / period}
 
 
 def _client(port: int) -> None:
@@ -345,10 +333,7 @@ def _kill_bench(seconds: float) -> dict[str, Any]:
 
 def run(argv: list[str]) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="tools/bench live", description=__doc__.split("\n")[0])
-    parser.add_argument("--seconds", type=float, default=6.0,
-                        help="loop time of each variant (6)")
-    parser.add_argument("--rounds", type=int, default=3, help="rotations of the variants (3)")
-    parser.add_argument("--period", type=float, default=0.005, help="loop period [s] (0.005)")
+    add_round_options(parser, 6.0, "loop time of each variant", "rotations of the variants")
     parser.add_argument("--rt-priority", type=int, metavar="1..99",
                         help="also run every variant with the loop at SCHED_FIFO P")
     parser.add_argument("--kill-seconds", type=float, default=3.0,

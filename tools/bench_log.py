@@ -35,6 +35,7 @@ from typing import Any, TextIO
 
 import can
 import numpy as np
+from bench_rounds import add_round_options, alternate, ratios_to_baseline
 
 from hil.rt import LoopStats, PeriodicLoop
 from hil.sessionlog import LogReader, SessionLog
@@ -86,32 +87,61 @@ def control_step(t: float, state: list[float], period: float) -> tuple[float, fl
     return right, left
 
 
+class BenchCycle:
+    """One cycle of the logging benchmarks' loop: the control-like step, and the records the
+    drive logs each cycle (2 received and 2 sent frames, reference, state, command, loop
+    timing)."""
+
+    def __init__(self, period: float, phi: float = 0.0) -> None:
+        self.period = period
+        self.state = [0.0, 0.0, phi, 0.0, 0.0]
+        self.rx, self.tx = cycle_frames()
+        self.ref = [0.0] * 8
+
+    def control(self, k: int) -> tuple[float, float, float, float]:
+        """Cycle ``k``'s step: its time, the wake-up's monotonic time, the two commands."""
+        t = k * self.period
+        wake = time.monotonic()
+        right, left = control_step(t, self.state, self.period)
+        self.ref[0], self.ref[4] = 0.1 * t, 0.05 * t
+        return t, wake, right, left
+
+    def log(self, sink: Any, t: float, wake: float, deadline: float, right: float,
+            left: float) -> None:
+        """The cycle's records, one call each, to ``sink`` (a session log or alike)."""
+        for msg in self.rx:
+            msg.timestamp = time.time()
+            sink.log_frame(msg, "rx")
+        for msg in self.tx:
+            sink.log_frame(msg, "tx", time.time())
+        sink.log_reference(t, self.ref)
+        sink.log_state(t, *self.state)
+        sink.log_command(t, right, left, "N m", right, -left)
+        sink.log_loop(t, wake - deadline, time.monotonic() - wake, False)
+
+
 def _loop_run(period: float, cycles: int, log: SessionLog | None,
               costs: dict[str, list[int]] | None) -> LoopStats:
-    state = [0.0, 0.0, 0.0, 0.0, 0.0]
-    rx, tx = cycle_frames()
-    ref = [0.0] * 8
+    """The loop with, when ``log`` is given, each of the cycle's log calls timed by kind."""
+    cycle = BenchCycle(period)
     clock = time.perf_counter_ns
 
     def step(k: int, deadline: float) -> bool:
-        t = k * period
-        wake = time.monotonic()
-        right, left = control_step(t, state, period)
+        t, wake, right, left = cycle.control(k)
         if log is not None and costs is not None:
-            for msg in rx:
+            for msg in cycle.rx:
                 msg.timestamp = time.time()
                 a = clock()
                 log.log_frame(msg, "rx")
                 costs["frame"].append(clock() - a)
-            for msg in tx:
+            for msg in cycle.tx:
                 a = clock()
                 log.log_frame(msg, "tx")
                 costs["frame"].append(clock() - a)
-            ref[0], ref[4] = 0.1 * t, 0.05 * t
             a = clock()
-            log.log_reference(t, ref)
+            log.log_reference(t, cycle.ref)
             b = clock()
-            log.log_state(t, *state)
+            log.log_state(t, *cycle.state)
             c = clock()
             log.log_command(t, right, left, "N m", right, -left)
             d = clock()
@@ -124,12 +154,6 @@ def _loop_run(period: float, cycles: int, log: SessionLog | None,
         return True
 
     return PeriodicLoop(period, max_cycles=cycles).run(step)
-
-
-def _lateness(lateness_ns: np.ndarray, misses: int) -> dict[str, Any]:
-    p50, p99 = np.percentile(lateness_ns, [50, 99])
-    return {"cycles": int(lateness_ns.size), "misses": misses, "lateness_p50_us": p50 / 1e3,
-            "lateness_p99_us": p99 / 1e3, "lateness_max_us": float(lateness_ns.max()) / 1e3}
 
 
 def _drive_run(directory: str, index: int, logging: bool,
@@ -190,36 +214,16 @@ def _drive_run(directory: str, index: int, logging: bool,
 
 
 def _drive_bench(rounds: int, priority: int | None = None) -> dict[str, Any]:
-    lateness: dict[str, list[np.ndarray]] = {"baseline": [], "logging": []}
-    misses = {"baseline": 0, "logging": 0}
-    rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for i in range(rounds):
-            order = ("baseline", "logging") if i % 2 == 0 else ("logging", "baseline")
-            row: dict[str, Any] = {}
-            for variant in order:
-                stats, info = _drive_run(tmp, 2 * i + len(row), variant == "logging", priority)
-                lateness[variant].append(stats.lateness_ns())
-                misses[variant] += stats.misses
-                row[variant] = {**_lateness(stats.lateness_ns(), stats.misses), **info}
-            rows.append(row)
-    loop = {v: _lateness(np.concatenate(lateness[v]), misses[v]) for v in lateness}
-
-    def ratio(key: str) -> float:
-        # Below a microsecond the spin absorbs everything: ratios of such figures mean nothing.
-        return max(1.0, loop["logging"][key]) / max(1.0, loop["baseline"][key])
-
+        loop, rows = alternate(rounds, "logging", lambda index, side: _drive_run(
+            tmp, index, side == "logging", priority))
     return {"case": "rest, settle 0.5 s", "rt_priority": priority, "loop": loop, "rounds": rows,
-            "ratios_logging_to_baseline": {k: ratio(f"lateness_{k}_us")
-                                           for k in ("p50", "p99", "max")}}
+            "ratios_logging_to_baseline": ratios_to_baseline(loop, "logging")}
 
 
 def run(argv: list[str]) -> dict[str, Any]:
     parser = argparse.ArgumentParser(prog="tools/bench log", description=__doc__.split("\n")[0])
-    parser.add_argument("--seconds", type=float, default=12.0,
-                        help="total loop time of each variant (12)")
-    parser.add_argument("--rounds", type=int, default=3, help="alternations (3)")
-    parser.add_argument("--period", type=float, default=0.005, help="loop period [s] (0.005)")
+    add_round_options(parser, 12.0, "total loop time of each variant", "alternations")
     parser.add_argument("--drive-rounds", type=int, default=2,
                         help="alternations of the real drive + plant with and without their "
                              "session logs (2; 0 skips)")
@@ -230,23 +234,16 @@ def run(argv: list[str]) -> dict[str, Any]:
     cycles = max(1, round(args.seconds / args.rounds / args.period))
     timer_ns = _timer_cost_ns()
     costs: dict[str, list[int]] = {k: [] for k in KINDS}
-    lateness: dict[str, list[np.ndarray]] = {"baseline": [], "logging": []}
-    misses = {"baseline": 0, "logging": 0}
-    rounds = []
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "bench.mcap")
         log = SessionLog(path, {"bench": {"period": args.period, "cycles": cycles}})
-        for i in range(args.rounds):
-            order = ("baseline", "logging") if i % 2 == 0 else ("logging", "baseline")
-            row = {}
-            for variant in order:
-                logging = variant == "logging"
-                stats = _loop_run(args.period, cycles, log if logging else None,
-                                  costs if logging else None)
-                lateness[variant].append(stats.lateness_ns())
-                misses[variant] += stats.misses
-                row[variant] = _lateness(stats.lateness_ns(), stats.misses)
-            rounds.append(row)
+
+        def one(index: int, side: str) -> tuple[LoopStats, dict[str, Any]]:
+            logging = side == "logging"
+            return _loop_run(args.period, cycles, log if logging else None,
+                             costs if logging else None), {}
+
+        loop, rounds = alternate(args.rounds, "logging", one)
         t0 = time.monotonic()
         log.close()
         close_s = time.monotonic() - t0
@@ -259,7 +256,6 @@ def run(argv: list[str]) -> dict[str, Any]:
     net = {k: [max(0, v - round(timer_ns)) for v in vals] for k, vals in costs.items()}
     every = [v for vals in net.values() for v in vals]
     per_call = {"all": _percentiles(every), **{k: _percentiles(v) for k, v in net.items()}}
-    loop = {v: _lateness(np.concatenate(lateness[v]), misses[v]) for v in lateness}
     base_p99 = max(1e-3, loop["baseline"]["lateness_p99_us"])
     logged_s = args.rounds * cycles * args.period
     result: dict[str, Any] = {
