@@ -60,6 +60,24 @@ def test_stop_segment_is_smooth_and_ends_at_rest() -> None:
     assert f.x[-1] == pytest.approx(1.5 + 0.1 * stop_duration(0.1, decel) / 2)
 
 
+@pytest.mark.parametrize("v, decel", [(0.1, 0.5), (0.8, 0.25), (-0.3, 1.0)])
+def test_stop_duration_against_the_hand_derivation(v: float, decel: float) -> None:
+    # From speed v to rest over T with no acceleration at either end, the rest point v T / 2
+    # ahead: x(s) = v T (s - s^3 + s^4 / 2) in s = t / T (x(1) = v T / 2, x'(1) = x''(1) = 0).
+    # Its acceleration is -6 v s (1 - s) / T, largest at s = 1/2: 1.5 |v| / T.
+    T = stop_duration(v, decel)
+    assert pytest.approx(1.5 * abs(v) / decel) == T
+    np.testing.assert_allclose(quintic(0.0, v, 0.0, v * T / 2, 0.0, 0.0, T),
+                               [0.0, v, 0.0, -v / T**2, v / (2 * T**3), 0.0], atol=1e-12)
+    # The plans' stop after tf reaches exactly limits.stop_decel at its middle, no more.
+    plan = plan_point_to_point(Pose(0, 0, 0, abs(v)), Pose(1.0, 0, 0, abs(v)), 0.0, 4.0,
+                               stop_decel=decel)
+    middle = plan.sample([plan.tf + T / 2])
+    assert math.hypot(middle.x2[0], middle.y2[0]) == pytest.approx(decel, rel=1e-9)
+    accel = plan.sample(np.linspace(plan.tf, plan.t_end, 1001))
+    assert np.hypot(accel.x2, accel.y2).max() <= decel * (1 + 1e-9)
+
+
 def test_plan_ending_at_rest_has_no_stop_segment() -> None:
     plan = plan_point_to_point(Pose(0, 0, 0), Pose(2, 0, 0), 0.0, 8.0, stop_decel=0.25)
     assert plan.t_end == plan.tf

@@ -109,9 +109,15 @@ class Segment:
     phi0: float | None = None
 
 
+STOP_PEAK = 1.5
+"""The stop from speed v to rest over T (no acceleration at either end, rest point v T / 2
+ahead) is x(s) = v T (s - s^3 + s^4 / 2) in s = t / T: its velocity v (1 - 3 s^2 + 2 s^3), its
+acceleration -6 v s (1 - s) / T, largest at s = 1/2: 1.5 v / T."""
+
+
 def stop_duration(v: float, max_decel: float) -> float:
-    """Length of the stop quintic from speed v: its peak deceleration is 15/8 v / T."""
-    return 1.875 * abs(v) / max_decel
+    """Length of the stop quintic from speed v whose peak deceleration is ``max_decel``."""
+    return STOP_PEAK * abs(v) / max_decel
 
 
 @dataclass(frozen=True)

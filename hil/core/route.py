@@ -16,7 +16,7 @@ names its ``phi``) is a turn on the spot: F stays put and the heading follows a 
 quintic of its own, as fast as the yaw rate and yaw acceleration the wheel limits allow.
 
 Durations not given are the shortest for which the segment passes the feasibility check
-(:mod:`hil.feasibility`), found segment by segment; a pose's ``t`` stretches the segments
+(:mod:`hil.core.feasibility`), found segment by segment; a pose's ``t`` stretches the segments
 since the last timed pose to arrive then. A route the limits or geometry refuse raises
 :class:`RouteError` naming the pose and the reason.
 """
@@ -33,7 +33,7 @@ from numpy.polynomial import polynomial as P
 
 from .feasibility import Feasibility, check, shortest
 from .model import RobotParams, torques_for
-from .planner import Plan, Pose, Segment, hermite
+from .planner import STOP_PEAK, Plan, Pose, Segment, hermite
 
 # A rest knot's jerk, as a multiple of (segment length / T^3): small enough that the speed
 # along a straight rest-to-rest segment never dips below zero, large enough to set the
@@ -450,6 +450,7 @@ class _Builder:
         top = self.bounds.top_speed
         for k, prim in enumerate(self.prims):
             if prim.turn:
+                # A rest-to-rest quintic's peak rate is 15/8 of its mean (the wheels' b w).
                 lo = max(MIN_TURN, abs(prim.b.heading - prim.a.heading) * 1.875
                          * float(self.bounds.params.half_track) / top)
             else:
@@ -739,6 +740,16 @@ def goal_plan(plan: Plan, t: float, poses: Sequence[Waypoint], bounds: Bounds,
             raise first from None
 
 
+# A route's stop starts from wherever its reference is, often still accelerating: it is given
+# 1.25 times the time a stop from steady speed takes (planner.stop_duration, peak 1.5 v / T),
+# the room that acceleration needs for the stop to slow down all the way without doubling back.
+ROUTE_STOP_ROOM = 1.25
+
+
+def _stop_time(speed: float, decel: float) -> float:
+    return max(MIN_DURATION, ROUTE_STOP_ROOM * STOP_PEAK * speed / decel)
+
+
 def _stop_pose(start: Knot, decel: float) -> Waypoint:
     x, y, reverse = _stop_point(start, decel)
     return Waypoint(x, y, stop=True, reverse=reverse)
@@ -747,7 +758,7 @@ def _stop_pose(start: Knot, decel: float) -> Waypoint:
 def _stop_point(start: Knot, decel: float) -> tuple[float, float, bool]:
     """Where a smooth stop from the knot's speed at ``decel`` comes to rest, straight on."""
     speed = start.speed
-    T = max(MIN_DURATION, 1.875 * speed / decel)
+    T = _stop_time(speed, decel)
     dist = speed * T / 2.0
     return (start.x + start.dx[0] / speed * dist, start.y + start.dy[0] / speed * dist,
             _travel(start) < 0)
@@ -763,7 +774,7 @@ def stop_plan(plan: Plan, t: float, bounds: Bounds, decel: float) -> Plan:
     speed = start.speed
     if speed < 1e-6:
         return _stand(Waypoint(start.x, start.y, start.heading), t)
-    T = max(MIN_DURATION, 1.875 * speed / decel)
+    T = _stop_time(speed, decel)
     x, y, reverse = _stop_point(start, decel)
     for f in (1.0, 1.2, 0.85, 1.5, 2.0, 0.7, 3.0):
         end = Waypoint(start.x + f * (x - start.x), start.y + f * (y - start.y), t=t + T,
