@@ -132,3 +132,19 @@ def test_bad_arguments(good: bytes, tmp_path: Path, args: tuple[str, ...], probl
     assert code == 2, err
     assert problem in err.strip().splitlines()[-1]
     assert not (tmp_path / "o.mcap").exists()
+
+
+@pytest.mark.parametrize("out", ["trace.blf", "trace.asc", "trace"])
+def test_import_writes_only_to_a_name_that_says_mcap(good: bytes, tmp_path: Path, out: str,
+                                                     capsys: pytest.CaptureFixture[str]
+                                                     ) -> None:
+    # OUT.mcap, as its usage says: MCAP written under a CAN log's name would pass for one.
+    (tmp_path / "good.mcap").write_bytes(good)
+    trace = tmp_path / "trace.log"
+    assert hil_here(capsys, "export", str(tmp_path / "good.mcap"), str(trace))[0] == 0
+    code, _, err = hil_here(capsys, "import", str(trace), str(tmp_path / out))
+    assert code == 2, err
+    assert f"{out}: hil import writes a session log (MCAP)" in err.strip().splitlines()[-1]
+    assert not (tmp_path / out).exists()
+    assert hil_here(capsys, "import", str(trace), str(tmp_path / "trace.MCAP"))[0] == 0
+    assert len(load(tmp_path / "trace.MCAP").frames) == 2000

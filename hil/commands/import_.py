@@ -12,16 +12,17 @@ import can
 
 from ..config import cut
 from ..errors import UsageError
-from ..outputs import FORCE_HELP, check_outputs, replacing
+from ..outputs import FORCE_HELP, OutputError, check_outputs, replacing
 from ..sessionlog import LogFileError, SessionLog
 from .common import emit_json, info
+from .logs import MCAP
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("src", metavar="IN",
                    help="CAN log; its suffix picks the reader "
                         f"({', '.join(sorted(can.io.player.MESSAGE_READERS))}, +.gz)")
-    p.add_argument("out", metavar="OUT.mcap", help="session log to write")
+    p.add_argument("out", metavar="OUT.mcap", help="session log to write (named .mcap)")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     p.add_argument("--salvage", action="store_true",
                    help="import the frames before the cut of a file that looks cut short "
@@ -43,6 +44,10 @@ def run(args: argparse.Namespace) -> int:
     if not os.path.isfile(args.src):
         raise LogFileError(f"{args.src}: no such file")
     check_outputs(args, None, {"": args.out}, ["out"])
+    if Path(args.out).suffix.lower() != MCAP:
+        # MCAP under a CAN log's name (trace.blf) would pass for the log it is not.
+        raise OutputError(f"{args.out}: hil import writes a session log (MCAP): name OUT "
+                          f"*{MCAP} (hil export writes CAN logs such as .blf and .asc)")
     # ASC stamps frames relative to its header's start; ask for absolute (Unix) times.
     options = {"relative_timestamp": False} if ".asc" in Path(args.src).suffixes else {}
     try:
