@@ -6,20 +6,23 @@ configuration, files) ends with one line on stderr and exit status 2.
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import math
-import sys
-from collections.abc import Sequence
-from keyword import iskeyword
-from typing import NoReturn
+# First of all, before any other import: from here on SIGINT/SIGTERM end the process with one
+# line and 130/143, even while this module and those main() loads (numpy, python-can, mcap)
+# still load.
+from .rt.signals import exit_on_signals
 
-from . import __version__
-from .rt.signals import Interrupted, raise_on_signals, signal_name
+exit_on_signals("hil")
 
-# First of all: from here on SIGINT/SIGTERM end the process with one line and 130/143, even
-# while the modules that main() loads (numpy, python-can, mcap, the configuration) still load.
-raise_on_signals()
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from keyword import iskeyword  # noqa: E402
+from typing import NoReturn  # noqa: E402
+
+from . import __version__  # noqa: E402
+from .rt.signals import Interrupted, raise_on_signals, signal_name  # noqa: E402
 
 # Sub-command name -> module under hil.commands providing add_arguments(parser) and run(args).
 COMMANDS = {
@@ -86,6 +89,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     name = "hil"
     input_errors: tuple[type[BaseException], ...] = ()  # none until they are loaded
     try:
+        # From here a signal raises Interrupted: the command's clean-up runs, then one line.
+        raise_on_signals()
         from .errors import INPUT_ERRORS
 
         input_errors = INPUT_ERRORS

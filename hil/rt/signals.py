@@ -1,8 +1,10 @@
 """SIGINT and SIGTERM: what they ask of a command, from the process's start to its end.
 
-From the moment ``hil`` starts (:func:`raise_on_signals`) until a command takes them over, both
-raise :class:`Interrupted`, which the command line turns into one line and exit status
-128 + signal (130, 143): no traceback, even while the modules are still importing.
+From the moment ``hil`` starts, before it imports anything else, both end the process with one
+line and exit status 128 + signal (130, 143), no traceback: at first at once
+(:func:`exit_on_signals`: the command line is still loading), then, once the command line runs,
+by raising :class:`Interrupted` (:func:`raise_on_signals`), which it turns into that line after
+the command's own clean-up.
 
 A command that runs something the signals should end takes them over with
 :func:`stop_on_signals`: every signal sets ``stop``; with a ``request`` event, the first one
@@ -12,6 +14,7 @@ sets ``request`` instead (a drive's controlled stop) and a second one sets ``sto
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -44,6 +47,19 @@ def signal_name(signum: int) -> str:
 
 def _raise(signum: int, frame: FrameType | None) -> None:
     raise Interrupted(signum)
+
+
+def exit_on_signals(name: str) -> None:
+    """SIGINT and SIGTERM print ``NAME: interrupted (SIG...)`` and exit 128 + signal from now on
+    (SystemExit, which Python ends on without a traceback wherever it is raised, even in the
+    middle of an import)."""
+    def leave(signum: int, frame: FrameType | None) -> None:
+        sys.stderr.write(f"{name}: interrupted ({signal_name(signum)})\n")
+        raise SystemExit(exit_status(signum))
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in HANDLED:
+            signal.signal(sig, leave)
 
 
 def raise_on_signals() -> None:
