@@ -144,16 +144,16 @@ if numba is not None:
     # phi, v, w, controller state; cmd = right, left, next controller state, cos, sin.
 
     @_jit
-    def _accumulate(acc, o, e0, e1, e2):  # type: ignore[no-untyped-def]
+    def _accumulate(acc, span, e0, e1, e2):  # type: ignore[no-untyped-def]
         # Accumulators, rows: squares, maxima, last values; each x, y, norm of the plan's
-        # interval (o = 0) or of the run after it (o = 3).
+        # interval (span = 0) or of the run after it (span = 3).
         for i in range(acc.shape[1]):
-            acc[o, i] += e0[i] * e0[i]
-            acc[o + 1, i] += e1[i] * e1[i]
-            acc[o + 2, i] += e2[i] * e2[i]
-            acc[6 + o, i] = _nanmax(acc[6 + o, i], e0[i])
-            acc[7 + o, i] = _nanmax(acc[7 + o, i], e1[i])
-            acc[8 + o, i] = _nanmax(acc[8 + o, i], e2[i])
+            acc[span, i] += e0[i] * e0[i]
+            acc[span + 1, i] += e1[i] * e1[i]
+            acc[span + 2, i] += e2[i] * e2[i]
+            acc[6 + span, i] = _nanmax(acc[6 + span, i], e0[i])
+            acc[7 + span, i] = _nanmax(acc[7 + span, i], e1[i])
+            acc[8 + span, i] = _nanmax(acc[8 + span, i], e2[i])
 
     @_jit
     def _errors(st, acc, err, xd, yd, in_plan):  # type: ignore[no-untyped-def]
@@ -243,7 +243,7 @@ if numba is not None:
                 cmd[2, i] = v_cmd
 
     @_jit
-    def _plant_dynamic(pp, der, st, cmd, h, rk4):  # type: ignore[no-untyped-def]
+    def _plant_dynamic(pp, der, st, cmd, step, rk4):  # type: ignore[no-untyped-def]
         """One substep of the truth's dynamics from the heading whose cos, sin are in cmd."""
         for i in range(st.shape[1]):
             m, d, r, b, axle = pp[5, i], pp[7, i], pp[8, i], pp[9, i], der[1, i]
@@ -251,11 +251,10 @@ if numba is not None:
             a, bb, cp, sp = cmd[0, i], cmd[1, i], cmd[3, i], cmd[4, i]
             if not rk4:
                 dv, dw = _accel(m, d, r, b, axle, v, w, a, bb)
-                x, y, phi, v, w = (
-                    x + h * (v * cp), y + h * (v * sp), phi + h * w, v + h * dv, w + h * dw
-                )
+                x, y, phi, v, w = (x + step * (v * cp), y + step * (v * sp), phi + step * w,
+                                   v + step * dv, w + step * dw)
             else:
-                g = 0.5 * h
+                g = 0.5 * step
                 k1x, k1y, k1p = v * cp, v * sp, w
                 k1v, k1w = _accel(m, d, r, b, axle, v, w, a, bb)
                 v2, w2, f2 = v + g * k1v, w + g * k1w, phi + g * k1p
@@ -266,11 +265,11 @@ if numba is not None:
                 s3, c3 = _sincos(f3)
                 k3x, k3y, k3p = v3 * c3, v3 * s3, w3
                 k3v, k3w = _accel(m, d, r, b, axle, v3, w3, a, bb)
-                v4, w4, f4 = v + h * k3v, w + h * k3w, phi + h * k3p
+                v4, w4, f4 = v + step * k3v, w + step * k3w, phi + step * k3p
                 s4, c4 = _sincos(f4)
                 k4x, k4y, k4p = v4 * c4, v4 * s4, w4
                 k4v, k4w = _accel(m, d, r, b, axle, v4, w4, a, bb)
-                sx = h / 6.0
+                sx = step / 6.0
                 x = x + sx * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
                 y = y + sx * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
                 phi = phi + sx * (k1p + 2.0 * k2p + 2.0 * k3p + k4p)
@@ -286,19 +285,19 @@ if numba is not None:
             st[3, i], st[4, i] = r * (a + bb) / 2.0, r * (a - bb) / (2.0 * b)
 
     @_jit
-    def _plant_kinematic(st, cmd, h, rk4):  # type: ignore[no-untyped-def]
+    def _plant_kinematic(st, cmd, step, rk4):  # type: ignore[no-untyped-def]
         """One substep of the unicycle from the heading whose cos, sin are in cmd."""
         for i in range(st.shape[1]):
             x, y, phi, v, w = st[0, i], st[1, i], st[2, i], st[3, i], st[4, i]
             cp, sp = cmd[3, i], cmd[4, i]
             if not rk4:
-                x, y, phi = x + h * v * cp, y + h * v * sp, phi + h * w
+                x, y, phi = x + step * v * cp, y + step * v * sp, phi + step * w
             else:
-                s1, c1 = _sincos(phi + 0.5 * h * w)
-                s2, c2 = _sincos(phi + h * w)
-                x = x + h * v * (cp + 4.0 * c1 + c2) / 6.0
-                y = y + h * v * (sp + 4.0 * s1 + s2) / 6.0
-                phi = phi + h * w
+                s1, c1 = _sincos(phi + 0.5 * step * w)
+                s2, c2 = _sincos(phi + step * w)
+                x = x + step * v * (cp + 4.0 * c1 + c2) / 6.0
+                y = y + step * v * (sp + 4.0 * s1 + s2) / 6.0
+                phi = phi + step * w
             st[0, i], st[1, i], st[2, i] = x, y, phi
 
     @_jit
@@ -328,7 +327,7 @@ if numba is not None:
         v_min = pp[15]
         lo_v_min, hi_v_min = v_min.min(), v_min.max()
         n = ref.shape[0]
-        h = dt / substeps
+        step = dt / substeps
         for k in range(n):
             _errors(st, acc, err, ref[k, 0], ref[k, 4], k <= k_plan)
             if k == n - 1:
@@ -361,9 +360,9 @@ if numba is not None:
                 if q > 0:
                     _heading(st, cmd)  # the first substep starts from the controller's heading
                 if dynamic:
-                    _plant_dynamic(pp, der, st, cmd, h, rk4)
+                    _plant_dynamic(pp, der, st, cmd, step, rk4)
                 else:
-                    _plant_kinematic(st, cmd, h, rk4)
+                    _plant_kinematic(st, cmd, step, rk4)
             st[5] = cmd[2]
         counts = (min(k_plan, n - 1) + 1, n)  # samples in [t0, tf], in the run
         for i in range(nb):

@@ -174,10 +174,10 @@ def _cyclic_frames(overrides: list[str], seconds: float = 1.0) -> dict[int, int]
 
     cfg = config.load("case2", CONFIG / "robot.yaml", overrides)
     plant = Plant.from_config(cfg)
-    steps = round(seconds / plant.h)
+    steps = round(seconds / plant.physics_step)
     seen: Counter[int] = Counter()
     for k in range(steps):
-        seen.update(m.arbitration_id for m in plant.advance(100.0 + k * plant.h))
+        seen.update(m.arbitration_id for m in plant.advance(100.0 + k * plant.physics_step))
     return dict(seen)
 
 

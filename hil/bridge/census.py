@@ -72,15 +72,15 @@ class Census:
         expected: set[int] = set()  # bus-wide ids of the kinds present or configured
         for kind, listener in self.listeners:
             heard = listener.heard(duration, set(owner), self.ids)
-            heard_by_kind[kind.name] = {h.node_id for h in heard}
+            heard_by_kind[kind.name] = {node.node_id for node in heard}
             expected |= listener.bus_ids()
-            for h in heard:
-                configured_as = h.report.get("configured_as")
+            for node in heard:
+                configured_as = node.report.get("configured_as")
                 if configured_as:
-                    h.line += f"; configured as {configured_as}"
-                drivers.append({**h.report, "summary": h.line})
-                for i in h.owned:
-                    owner.setdefault(i, (kind, h))
+                    node.line += f"; configured as {configured_as}"
+                drivers.append({**node.report, "summary": node.line})
+                for i in node.owned:
+                    owner.setdefault(i, (kind, node))
         unexpected = []
         for (arb, ext), count in sorted(self.ids.items()):
             if ext:
@@ -88,10 +88,10 @@ class Census:
                 continue
             found = owner.get(arb)
             if found is not None:
-                kind, h = found
-                if h.report.get("configured_as"):
+                kind, node = found
+                if node.report.get("configured_as"):
                     continue
-                why = f"{kind.protocol} node {h.node_id} not in the configuration"
+                why = f"{kind.protocol} node {node.node_id} not in the configuration"
             elif arb in expected:
                 continue
             else:

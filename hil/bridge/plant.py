@@ -71,9 +71,9 @@ class Plant:
     @classmethod
     def from_config(cls, cfg: Mapping[str, Any]) -> Plant:
         setup = Setup.from_config(cfg)
-        h = setup.dt / setup.substeps
         drivetrain = drivetrain_from_config(cfg)
-        truth = Truth(setup.plant_params, setup.initial_state(), h, setup.integrator, drivetrain)
+        truth = Truth(setup.plant_params, setup.initial_state(), setup.dt / setup.substeps,
+                      setup.integrator, drivetrain)
         wheels = []
         for i, w in enumerate(configured_wheels(cfg)):
             gains = speed_loop_gains(w, cfg["plant"])
@@ -91,8 +91,9 @@ class Plant:
         return plant
 
     @property
-    def h(self) -> float:
-        return self.truth.h
+    def physics_step(self) -> float:
+        """The truth's integration step [s]: the control period over ``plant.substeps``."""
+        return self.truth.physics_step
 
     @property
     def clock(self) -> float | None:
@@ -109,8 +110,8 @@ class Plant:
         return out
 
     def advance(self, now: float) -> list[can.Message]:
-        """Integrate the physics up to ``now`` in steps of h, running the drivers' timers after
-        each step."""
+        """Integrate the physics up to ``now`` in steps of :attr:`physics_step`, running the
+        drivers' timers after each step."""
         if self._t is None:
             self._t = now
         lag = now - self._t
@@ -118,11 +119,11 @@ class Plant:
             # A stall (suspended process, overloaded machine): do not integrate a burst.
             self.dropped_s += lag - self.max_catch_up
             self._t = now - self.max_catch_up
-        h = self.h
+        step = self.physics_step
         out: list[can.Message] = []
-        while self._t + h <= now:
+        while self._t + step <= now:
             self._step()
-            self._t += h
+            self._t += step
             # The drivers' timers run on the physics grid, every step: cyclic messages then
             # keep their rate exactly instead of losing the wake-up latency every period.
             t = self._t
@@ -147,7 +148,7 @@ class Plant:
         for emulated, (kind, value), speed in zip(self.wheels, commands, self.truth.wheel_speeds()):
             if kind == "velocity":
                 measured = emulated.wheel.mount.motor_turns_per_s(speed)
-                motor = emulated.loop.torque(value, measured, self.h)
+                motor = emulated.loop.torque(value, measured, self.physics_step)
             else:
                 emulated.loop.reset()
                 motor = value if kind == "torque" else 0.0
@@ -175,7 +176,7 @@ class Plant:
                     measured, rate = emulated.encoder.quantise(motor_angle), turns_per_s * turn
                 else:
                     measured, rate = emulated.encoder.measure(
-                        emulated.motor_angle, motor_angle, self.h, turns_per_s * turn
+                        emulated.motor_angle, motor_angle, self.physics_step, turns_per_s * turn
                     )
                 emulated.motor_angle = motor_angle
                 turns, turns_per_s = measured / turn, rate / turn
@@ -206,7 +207,7 @@ class Plant:
             "held": self.held,
             "physics_time_s": self.truth.time,
             "physics_steps": self.steps,
-            "physics_step_s": self.h,
+            "physics_step_s": self.physics_step,
             "physics_dropped_s": self.dropped_s,
             "frames_in": self.frames_in,
             "frames_out": self.frames_out,

@@ -39,7 +39,8 @@ class PlantLog:
         epoch = time.time_ns() - round((clock() - start) * 1e9)
         log.set_epoch_ns(epoch, "the plant: run time 0 at the start of serving the bus")
         labels = ", ".join(emulated.wheel.label for emulated in plant.wheels)
-        log.log_event(0.0, "info", f"plant serving {labels}; physics step {plant.h * 1e3:g} ms")
+        log.log_event(0.0, "info",
+                      f"plant serving {labels}; physics step {plant.physics_step * 1e3:g} ms")
         self.truth()
 
     def rx(self, msg: can.Message) -> None:

@@ -49,7 +49,7 @@ def serve(
     ``log``: a session log for the plant's truth (at most one sample per ``truth_period`` of
     physics time), its frames and its events (:mod:`hil.bridge.plant_log`); not closed here."""
     stats = ServeStats()
-    h = plant.h
+    step = plant.physics_step
     start = clock()
     end = start + duration if duration is not None else None
     reported = 0
@@ -70,7 +70,7 @@ def serve(
                 plog.tx(f)
 
     send(plant.advance(start))
-    due = start + h
+    due = start + step
     while not stop.is_set():
         now = clock()
         if end is not None and now >= end:
@@ -97,9 +97,9 @@ def serve(
             send(plant.advance(now))
             if plog is not None:
                 plog.truth()
-            due += h
+            due += step
             if due <= now:  # behind: the plant integrates what it missed, on a fresh grid
-                due = now + h
+                due = now + step
         if reported < len(plant.events) and (on_event is not None or plog is not None):
             for ev in plant.events[reported:]:
                 if on_event is not None:

@@ -3,7 +3,7 @@
 Reads the wheel torque commands (``/command``) and the wheel speeds the controller measured
 (``/state/estimate``: the drivers' speed feedback through the inverse kinematics) of a
 ``hil drive``, ``hil demo`` or ``hil sim`` log and fits the model's equations of motion
-(:mod:`hil.identify`, docs/identify.md). No truth is needed. ``--write ROBOT.yaml`` sets the
+(:mod:`hil.core.identify`, docs/identify.md). No truth is needed. ``--write ROBOT.yaml`` sets the
 file's ``robot.*`` keys in place, comments kept, after printing the change as a diff.
 """
 

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     x, y, phi, *_ = plant.truth.state
     info(
         f"plant on {spec}: {', '.join(w.label for w in wheels)}; robot at x = {x:.3f} m, "
-        f"y = {y:.3f} m, phi = {phi:.3f} rad; step {plant.h * 1000:g} ms "
+        f"y = {y:.3f} m, phi = {phi:.3f} rad; step {plant.physics_step * 1000:g} ms "
         f"({cfg['plant']['integrator']}); stop with Ctrl-C"
     )
     if injector is not None:

@@ -1,7 +1,7 @@
 """What stands between a wheel command and the ground on a real robot: motors, friction, traction.
 
-The paper's plant is a rigid body driven by ideal torque sources (:mod:`hil.model`). This module
-adds, per wheel, what a hub-motor robot on field-oriented motor drivers has (docs/plant.md):
+The paper's plant is a rigid body driven by ideal torque sources (:mod:`hil.core.model`). This
+module adds, per wheel, what a hub-motor robot on field-oriented motor drivers has (docs/plant.md):
 
 * **Motor** (motor side, ``gear`` motor turns per wheel turn): torque ``Kt i``; the current is
   held within ``current_limit`` and within what the bus voltage can push against the back-EMF,
@@ -18,7 +18,7 @@ adds, per wheel, what a hub-motor robot on field-oriented motor drivers has (doc
 * **Encoder**: counts per revolution and the driver's PLL speed estimate, plus speed noise.
 
 Everything is off unless configured; with everything off the body is stepped by exactly
-:func:`hil.model.step_dynamic`, the paper's plant.
+:func:`hil.core.model.step_dynamic`, the paper's plant.
 """
 
 from __future__ import annotations
@@ -171,11 +171,11 @@ def from_config(cfg: Mapping[str, Any]) -> Drivetrain:
     return Drivetrain(friction, motor, traction, encoder, (gear[0], gear[1]))
 
 
-def friction_levels(dt: Drivetrain, p: RobotParams) -> tuple[float, float, float]:
+def friction_levels(drivetrain: Drivetrain, p: RobotParams) -> tuple[float, float, float]:
     """(kinetic, breakaway, viscous) friction torques at one wheel, rolling resistance
     included (c_rr N r, with N the wheel's share of the weight)."""
-    f = dt.friction
-    share = dt.traction.load_share if dt.traction is not None else 1.0
+    f = drivetrain.friction
+    share = drivetrain.traction.load_share if drivetrain.traction is not None else 1.0
     rolling = f.rolling_resistance * normal_load(p, share) * p.wheel_radius
     return f.coulomb + rolling, max(f.static, f.coulomb) + rolling, f.viscous
 
@@ -193,7 +193,7 @@ class Body:
     """The robot with its drivetrain: body state (x, y, phi, v, w), each wheel's own speed and
     angle (they differ from the body's motion while a wheel slips), motor currents.
 
-    :meth:`step` advances by ``h`` with the wheel torque commands held; :attr:`applied` holds
+    :meth:`step` advances by ``dt`` with the wheel torque commands held; :attr:`applied` holds
     the torques the motors then produced (at the wheel).
     """
 
@@ -201,7 +201,7 @@ class Body:
         self, p: RobotParams, drivetrain: Drivetrain, state: State, integrator: str = "rk4"
     ) -> None:
         self.params = p
-        self.dt = drivetrain
+        self.drivetrain = drivetrain
         self.integrator = integrator
         self.state: tuple[float, float, float, float, float] = tuple(  # type: ignore[assignment]
             float(s) for s in state
@@ -216,16 +216,16 @@ class Body:
 
     # -- motors --------------------------------------------------------------------------------
 
-    def _motor_torques(self, cmd: tuple[float, float], h: float) -> tuple[float, float]:
-        m = self.dt.motor
+    def _motor_torques(self, cmd: tuple[float, float], dt: float) -> tuple[float, float]:
+        m = self.drivetrain.motor
         if m is None:
             return cmd
         out = []
         lag = (
-            1.0 - math.exp(-h / m.current_time_constant) if m.current_time_constant > 0 else 1.0
+            1.0 - math.exp(-dt / m.current_time_constant) if m.current_time_constant > 0 else 1.0
         )
         for i in range(2):
-            g = self.dt.gear[i]
+            g = self.drivetrain.gear[i]
             lo, hi = m.envelope(g * self.spin[i])
             ref = min(max(cmd[i] / (g * m.torque_constant), lo), hi)
             cur = self.current[i] + (ref - self.current[i]) * lag
@@ -250,17 +250,17 @@ class Body:
             (dv0 - b * dw0) / r,
         ]
 
-    def step(self, cmd_right: float, cmd_left: float, h: float) -> None:
-        """One step of ``h`` [s] with the commanded wheel torques held (non-finite: zero)."""
+    def step(self, cmd_right: float, cmd_left: float, dt: float) -> None:
+        """One step of ``dt`` [s] with the commanded wheel torques held (non-finite: zero)."""
         cmd = (
             cmd_right if math.isfinite(cmd_right) else 0.0,
             cmd_left if math.isfinite(cmd_left) else 0.0,
         )
         p = self.params
-        tau = self._motor_torques(cmd, h)
+        tau = self._motor_torques(cmd, dt)
         self.applied = tau
-        kinetic, breakaway, viscous = friction_levels(self.dt, p)
-        band = self.dt.friction.stiction_band
+        kinetic, breakaway, viscous = friction_levels(self.drivetrain, p)
+        band = self.drivetrain.friction.stiction_band
         spin = self.spin
         a_mat, c = self._wheel_gains()
         # Friction on each wheel as if it slides on, then the wheels it would stop (or that sit
@@ -273,15 +273,15 @@ class Body:
             if self.slipping[i] or not (breakaway > 0 or viscous > 0):
                 continue
             alpha = sum(a_mat[i][j] * ground[j] for j in range(2)) + c[i]
-            after = spin[i] + h * alpha
+            after = spin[i] + dt * alpha
             if abs(spin[i]) <= band or _sign(after) != _sign(spin[i]):
                 stuck.append(i)
         if stuck:
-            fr, stuck = self._hold(stuck, tau, fr, ground, a_mat, c, h, kinetic, breakaway)
+            fr, stuck = self._hold(stuck, tau, fr, ground, a_mat, c, dt, kinetic, breakaway)
             net = [tau[i] - fr[i] for i in range(2)]
             ground = self._ground_torques(net)
         self.friction = (fr[0], fr[1])
-        self._advance(ground, net, h)
+        self._advance(ground, net, dt)
         if stuck:
             speeds = list(wheel_speeds(p, self.state[3], self.state[4]))
             for i in stuck:
@@ -296,7 +296,7 @@ class Body:
     def _ground_torques(self, net: list[float]) -> list[float]:
         """r times the ground force on each wheel: a rolling wheel passes on its net torque up
         to traction (beyond it, it starts to slip); a slipping one gets mu N against the slip."""
-        tr = self.dt.traction
+        tr = self.drivetrain.traction
         if tr is None:
             return list(net)
         p = self.params
@@ -327,7 +327,7 @@ class Body:
         ground: list[float],
         a_mat: list[list[float]],
         c: list[float],
-        h: float,
+        dt: float,
         kinetic: float,
         breakaway: float,
     ) -> tuple[list[float], list[int]]:
@@ -342,7 +342,7 @@ class Body:
             free = [j for j in range(2) if j not in held]
             # Wanted accelerations of the held wheels, less what the free wheels contribute.
             rhs = [
-                -spin[i] / h - c[i] - sum(a_mat[i][j] * ground[j] for j in free) for i in held
+                -spin[i] / dt - c[i] - sum(a_mat[i][j] * ground[j] for j in free) for i in held
             ]
             if len(held) == 1:
                 i = held[0]
@@ -352,37 +352,37 @@ class Body:
                 det = a11 * a22 - a12 * a21
                 need = [(a22 * rhs[0] - a12 * rhs[1]) / det, (a11 * rhs[1] - a21 * rhs[0]) / det]
             f_need = {i: tau[i] - need[k] for k, i in enumerate(held)}
-            level = {i: breakaway if abs(spin[i]) <= self.dt.friction.stiction_band else kinetic
-                     for i in held}
+            band = self.drivetrain.friction.stiction_band
+            level = {i: breakaway if abs(spin[i]) <= band else kinetic for i in held}
             broke = [i for i in held if abs(f_need[i]) > level[i]]
             for i in held:
                 fr[i] = f_need[i]
             if not broke:
                 break
             for i in broke:
-                fr[i] = _sign(f_need[i]) * kinetic + self.dt.friction.viscous * spin[i]
+                fr[i] = _sign(f_need[i]) * kinetic + self.drivetrain.friction.viscous * spin[i]
                 ground[i] = tau[i] - fr[i]
             held = [i for i in held if i not in broke]
         return fr, held
 
-    def _advance(self, ground: list[float], net: list[float], h: float) -> None:
+    def _advance(self, ground: list[float], net: list[float], dt: float) -> None:
         p = self.params
         before = list(self.spin)
-        self.state = step_dynamic(p, self.state, ground[0], ground[1], h, self.integrator, 1)
+        self.state = step_dynamic(p, self.state, ground[0], ground[1], dt, self.integrator, 1)
         contact1 = self._contact_speeds()
-        tr = self.dt.traction
+        tr = self.drivetrain.traction
         for i in range(2):
             if not self.slipping[i]:
                 continue
             assert tr is not None
             # The wheel's own spin under motor, friction and the ground's reaction.
-            self.spin[i] += h * (net[i] - ground[i]) / tr.wheel_inertia
+            self.spin[i] += dt * (net[i] - ground[i]) / tr.wheel_inertia
             slip = p.wheel_radius * self.spin[i] - contact1[i]
             if _sign(slip) != _sign(ground[i]):
                 self.slipping[i] = False  # the slip ended within the step: rolling again
         self._roll_spins()
         for i in range(2):
-            self.angle[i] += 0.5 * h * (before[i] + self.spin[i])
+            self.angle[i] += 0.5 * dt * (before[i] + self.spin[i])
 
     def _roll_spins(self) -> None:
         """Rolling wheels turn with the body."""

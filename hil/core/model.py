@@ -96,16 +96,17 @@ def step_dynamic(
     ``euler`` with one substep is the paper's ode1 at the control period; ``rk4`` and/or
     several substeps make a plant more faithful than the controller's clock.
     """
-    h = dt / substeps
+    step = dt / substeps
     x, y, phi, v, w = state
     for _ in range(substeps):
         if integrator == "euler":
             k = _derivative(xp, p, (x, y, phi, v, w), tr, tl)
-            x, y, phi, v, w = x + h * k[0], y + h * k[1], phi + h * k[2], v + h * k[3], w + h * k[4]
+            x, y, phi = x + step * k[0], y + step * k[1], phi + step * k[2]
+            v, w = v + step * k[3], w + step * k[4]
         else:
             # Unrolled: tuples and generators would cost more than the arithmetic.
             k1x, k1y, k1p, k1v, k1w = _derivative(xp, p, (x, y, phi, v, w), tr, tl)
-            g = 0.5 * h
+            g = 0.5 * step
             k2x, k2y, k2p, k2v, k2w = _derivative(
                 xp, p, (x + g * k1x, y + g * k1y, phi + g * k1p, v + g * k1v, w + g * k1w), tr, tl
             )
@@ -113,9 +114,11 @@ def step_dynamic(
                 xp, p, (x + g * k2x, y + g * k2y, phi + g * k2p, v + g * k2v, w + g * k2w), tr, tl
             )
             k4x, k4y, k4p, k4v, k4w = _derivative(
-                xp, p, (x + h * k3x, y + h * k3y, phi + h * k3p, v + h * k3v, w + h * k3w), tr, tl
+                xp, p,
+                (x + step * k3x, y + step * k3y, phi + step * k3p, v + step * k3v, w + step * k3w),
+                tr, tl,
             )
-            s = h / 6.0
+            s = step / 6.0
             x = x + s * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
             y = y + s * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
             phi = phi + s * (k1p + 2.0 * k2p + 2.0 * k3p + k4p)
@@ -136,16 +139,17 @@ def step_kinematic(
 ) -> State:
     """Advance the unicycle by dt with wheel speeds held; v and w follow the wheels at once."""
     v, w = body_speeds(p, w_right, w_left)
-    h = dt / substeps
+    step = dt / substeps
     x, y, phi = state[0], state[1], state[2]
     for _ in range(substeps):
         if integrator == "euler":
-            x, y, phi = x + h * v * xp.cos(phi), y + h * v * xp.sin(phi), phi + h * w
+            x, y = x + step * v * xp.cos(phi), y + step * v * xp.sin(phi)
+            phi = phi + step * w
         else:
             # Constant v, w over the step: the exact arc, computed as RK4 on phi(t) = phi + w t.
-            c0, c1, c2 = xp.cos(phi), xp.cos(phi + 0.5 * h * w), xp.cos(phi + h * w)
-            s0, s1, s2 = xp.sin(phi), xp.sin(phi + 0.5 * h * w), xp.sin(phi + h * w)
-            x = x + h * v * (c0 + 4.0 * c1 + c2) / 6.0
-            y = y + h * v * (s0 + 4.0 * s1 + s2) / 6.0
-            phi = phi + h * w
+            c0, c1, c2 = xp.cos(phi), xp.cos(phi + 0.5 * step * w), xp.cos(phi + step * w)
+            s0, s1, s2 = xp.sin(phi), xp.sin(phi + 0.5 * step * w), xp.sin(phi + step * w)
+            x = x + step * v * (c0 + 4.0 * c1 + c2) / 6.0
+            y = y + step * v * (s0 + 4.0 * s1 + s2) / 6.0
+            phi = phi + step * w
     return x, y, phi, v, w

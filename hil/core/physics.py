@@ -18,20 +18,21 @@ from .model import RobotParams, State, step_dynamic, wheel_speeds
 
 
 class Truth:
-    """Robot state (x, y, phi, v, w) and wheel angles (right, left) [rad], stepped by ``h``."""
+    """Robot state (x, y, phi, v, w) and wheel angles (right, left) [rad], stepped by
+    ``physics_step`` [s]."""
 
     def __init__(
         self,
         params: RobotParams,
         state: State,
-        h: float,
+        physics_step: float,
         integrator: str = "rk4",
         drivetrain: Drivetrain | None = None,
     ) -> None:
-        if not h > 0:
-            raise ValueError(f"step must be positive, got {h}")
+        if not physics_step > 0:
+            raise ValueError(f"step must be positive, got {physics_step}")
         self.params = params
-        self.h = h
+        self.physics_step = physics_step
         self.integrator = integrator
         self.state: tuple[float, float, float, float, float] = tuple(  # type: ignore[assignment]
             float(s) for s in state
@@ -62,20 +63,21 @@ class Truth:
             body = self.body
             body.params = self.params  # a fault may change the truth's parameters
             body.state = self.state
-            body.step(tr, tl, self.h)
+            body.step(tr, tl, self.physics_step)
             self.state = body.state
             self.angle_right, self.angle_left = body.angle
             self.applied = body.applied
-            self.time += self.h
+            self.time += self.physics_step
             return
         self.applied = (tr, tl)
         wr0, wl0 = self.wheel_speeds()
-        self.state = step_dynamic(self.params, self.state, tr, tl, self.h, self.integrator, 1)
+        self.state = step_dynamic(self.params, self.state, tr, tl, self.physics_step,
+                                  self.integrator, 1)
         wr1, wl1 = self.wheel_speeds()
         # Trapezoid: exact for the wheel speeds' linear change over one short step.
-        self.angle_right += 0.5 * self.h * (wr0 + wr1)
-        self.angle_left += 0.5 * self.h * (wl0 + wl1)
-        self.time += self.h
+        self.angle_right += 0.5 * self.physics_step * (wr0 + wr1)
+        self.angle_left += 0.5 * self.physics_step * (wl0 + wl1)
+        self.time += self.physics_step
 
 
 class SpeedLoop:
@@ -92,12 +94,12 @@ class SpeedLoop:
     def reset(self) -> None:
         self.integral = 0.0
 
-    def torque(self, setpoint: float, speed: float, h: float) -> float:
+    def torque(self, setpoint: float, speed: float, dt: float) -> float:
         e = setpoint - speed
         if not math.isfinite(e):
             return 0.0
         lim = self.limit
-        i = self.integral + self.ki * e * h
+        i = self.integral + self.ki * e * dt
         self.integral = lim if i > lim else -lim if i < -lim else i
         t = self.kp * e + self.integral
         return lim if t > lim else -lim if t < -lim else t

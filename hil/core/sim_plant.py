@@ -63,16 +63,16 @@ class SimPlant:
 
     def step(self, a: float, b: float) -> None:
         """One control period with the commands (right, left) held."""
-        h = self.dt / self.substeps
+        substep = self.dt / self.substeps
         body = self.body
         for _ in range(self.substeps):
             if self.model == "kinematic":
                 speeds = self.measured[2:] if self.encoders is not None else body.spin
-                tr = self.loops[0].torque(a, speeds[0], h)
-                tl = self.loops[1].torque(b, speeds[1], h)
+                tr = self.loops[0].torque(a, speeds[0], substep)
+                tl = self.loops[1].torque(b, speeds[1], substep)
             else:
                 tr, tl = a, b
-            body.step(tr, tl, h)
+            body.step(tr, tl, substep)
         self.measured = self._read()
 
     def _read(self) -> tuple[float, float, float, float]:

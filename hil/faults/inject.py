@@ -69,7 +69,7 @@ class FaultyTruth(Truth):
         self._torques = torques
 
     def step(self, torque_right: float, torque_left: float) -> None:
-        tr, tl = self._torques(torque_right, torque_left, self.h)
+        tr, tl = self._torques(torque_right, torque_left, self.physics_step)
         super().step(tr, tl)
 
 
@@ -358,7 +358,7 @@ class FaultInjector:
         nodes = f.params.get("nodes")
         return nodes is None or self.plant.wheels[w].wheel.node_id in nodes
 
-    def torques(self, right: float, left: float, h: float) -> tuple[float, float]:
+    def torques(self, right: float, left: float, dt: float) -> tuple[float, float]:
         """Wheel torques [N m] after saturation and lag (right, left)."""
         out = [right if math.isfinite(right) else 0.0, left if math.isfinite(left) else 0.0]
         for i, f in enumerate(self.faults):
@@ -373,7 +373,7 @@ class FaultInjector:
                 tau = f.params["time_constant"]
                 for w in (0, 1):
                     if self.state[i] == ACTIVE and self._applies(f, w):
-                        lag[w] += h / (tau + h) * (out[w] - lag[w])
+                        lag[w] += dt / (tau + dt) * (out[w] - lag[w])
                         out[w] = lag[w]
                     else:
                         lag[w] = out[w]  # follows the input, so the lag starts without a jump
