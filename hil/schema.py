@@ -108,23 +108,26 @@ def coerce(kind: str, value: Any) -> tuple[Any, str | None]:
         if not math.isfinite(number):
             return value, f"must be finite, got {value}"
         return number, None
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            return value, f"must be an integer, got {type(value).__name__} {excerpt(value)}"
-        return value, None
-    if kind == "str":
-        if not isinstance(value, str):
-            return value, f"must be a string, got {type(value).__name__} {excerpt(value)}"
-        return value, None
-    if kind == "mapping":
-        if not isinstance(value, dict):
-            return value, f"must be a mapping of keys, got {value!r}"
-        return value, None
-    if kind == "bool":
-        if not isinstance(value, bool):
-            return value, f"must be true or false, got {excerpt(value)}"
-        return value, None
-    raise AssertionError(kind)
+    accepts, problem = _TYPES[kind]
+    if not accepts(value):
+        return value, problem(value)
+    return value, None
+
+
+def _typed(v: Any) -> str:
+    return f"{type(v).__name__} {excerpt(v)}"
+
+
+# kind -> (does the value pass as it is, what to say when it does not); floats are coerced above.
+_TYPES: dict[str, tuple[Callable[[Any], bool], Callable[[Any], str]]] = {
+    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool),
+            lambda v: f"must be an integer, got {_typed(v)}"),
+    "str": (lambda v: isinstance(v, str), lambda v: f"must be a string, got {_typed(v)}"),
+    "mapping": (lambda v: isinstance(v, dict),
+                lambda v: f"must be a mapping of keys, got {v!r}"),
+    "bool": (lambda v: isinstance(v, bool),
+             lambda v: f"must be true or false, got {excerpt(v)}"),
+}
 
 
 def validate_tree(

@@ -106,6 +106,16 @@ class Stop:
         """The stop's reference from its start to rest [s]."""
         return self.plan.t_end - self.t if self.plan is not None else 0.0
 
+    def describe(self) -> str:
+        """How the stop ended, in a few words."""
+        took = self.as_dict()["took_s"]
+        return {
+            "at rest": f"{self.why}: controlled stop, at rest after {took or 0.0:.2f} s",
+            "time bound": f"{self.why}: controlled stop, not at rest when its time was up",
+            "disarmed at once": f"{self.why}, then a second signal: disarmed at once during "
+                                "the stop",
+        }.get(self.outcome or "", f"{self.why} before the plan started")
+
     def as_dict(self) -> dict[str, Any]:
         took = (self.ended_at - self.requested_at if self.ended_at is not None else None)
         return {"why": self.why, "outcome": self.outcome, "t_s": self.t if self.plan else None,

@@ -342,13 +342,7 @@ class Drive:
         stop = self.cycle.stop
         if stop is None:
             return "stopped before the loop" if self.loop is None else "stopped"
-        if stop.outcome == "at rest":
-            return f"{stop.why}: controlled stop, at rest after {stop.as_dict()['took_s']:.2f} s"
-        if stop.outcome == "time bound":
-            return f"{stop.why}: controlled stop, not at rest when its time was up"
-        if stop.outcome == "disarmed at once":
-            return f"{stop.why}, then a second signal: disarmed at once during the stop"
-        return f"{stop.why} before the plan started"
+        return stop.describe()
 
     def disarm(self) -> None:
         if not self.armed_any:

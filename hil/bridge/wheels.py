@@ -57,6 +57,10 @@ def host_limits(
     answer_timeout: float | None = None,
     arm_timeout: float | None = None,
 ) -> HostLimits:
+    """What a host of ``wheel`` holds to: ``limits.*`` on the motor side, the loop's period and
+    the timeouts. ``answer_timeout`` (default ``bus.feedback_timeout``) is how late an answer
+    may be before it counts as missing; ``arm_timeout`` (default ``bus.arm_timeout``) bounds
+    the bring-up."""
     lim, g = cfg["limits"], wheel.mount.gear_ratio
     return HostLimits(
         torque_nm=lim["wheel_torque"] / g,
@@ -68,20 +72,10 @@ def host_limits(
     )
 
 
-def make_host(
-    wheel: Wheel,
-    cfg: Mapping[str, Any],
-    *,
-    answer_timeout: float | None = None,
-    arm_timeout: float | None = None,
-) -> DriverHost:
-    """The bridge's end, clamping every command to ``limits.*`` once more on the motor side.
-
-    ``answer_timeout`` (default ``bus.feedback_timeout``) is how late an answer may be before
-    it counts as missing; ``arm_timeout`` (default ``bus.arm_timeout``) bounds the bring-up.
-    """
-    limits = host_limits(wheel, cfg, answer_timeout=answer_timeout, arm_timeout=arm_timeout)
-    return wheel.kind.make_host(wheel, limits)
+def make_host(wheel: Wheel, cfg: Mapping[str, Any], **timeouts: float | None) -> DriverHost:
+    """The bridge's end, clamping every command to ``limits.*`` once more on the motor side;
+    ``timeouts``: ``answer_timeout`` and ``arm_timeout`` as :func:`host_limits` takes them."""
+    return wheel.kind.make_host(wheel, host_limits(wheel, cfg, **timeouts))
 
 
 @dataclass(frozen=True)

@@ -21,23 +21,22 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
         help="case by name (case1, case2, rest, route) or YAML file (default: case2; with "
         "--path: rest, the robot standing at the path's start)",
     )
-    p.add_argument(
-        "--config", metavar="FILE", help="robot configuration YAML (default: config/robot.yaml)"
-    )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a configuration value, e.g. --set robot.mass=25 (repeatable)",
-    )
+    add_robot_arguments(p, "robot.mass=25")
     p.add_argument(
         "--model",
         choices=("dynamic", "kinematic"),
         help="controller model (same as --set control.model=...)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def add_robot_arguments(p: argparse.ArgumentParser, example: str) -> None:
+    """``--config FILE`` and ``--set KEY=VALUE`` (``example``: an override for the help)."""
+    p.add_argument(
+        "--config", metavar="FILE", help="robot configuration YAML (default: config/robot.yaml)"
+    )
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help=f"override a configuration value, e.g. --set {example} (repeatable)")
 
 
 def add_path_argument(p: argparse.ArgumentParser) -> None:

@@ -17,7 +17,7 @@ from ..bridge.census import Census
 from ..bridge.wheels import SIDES, configured_wheels
 from ..errors import UsageError
 from ..rt.signals import stop_on_signals
-from .common import emit_json, info, load_config
+from .common import add_robot_arguments, emit_json, info, load_config
 
 EXIT_MISSING = 3
 
@@ -27,17 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--duration", type=float, default=1.0, metavar="SECONDS", help="listen this long (1.0)"
     )
-    p.add_argument(
-        "--config", metavar="FILE", help="robot configuration YAML (default: config/robot.yaml)"
-    )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a configuration value, e.g. --set bus.bitrate=1000000",
-    )
+    add_robot_arguments(p, "bus.bitrate=1000000")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 

@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import numpy as np
 
@@ -34,6 +34,13 @@ from .model import RobotParams, State, body_speeds, step_dynamic, wheel_speeds
 
 GRAVITY = 9.81  # [m/s^2]
 SIDES = ("right", "left")
+
+
+class _Dataclass(Protocol):
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+
+
+T = TypeVar("T", bound=_Dataclass)
 
 
 @dataclass(frozen=True)
@@ -60,7 +67,7 @@ class Motor:
     DC-equivalent winding resistance [ohm], current-loop time constant [s] (0: none)."""
 
     torque_constant: float
-    current_limit: float
+    current_limit: float = math.inf
     bus_voltage: float | None = None
     phase_resistance: float = 0.1
     current_time_constant: float = 0.0
@@ -123,6 +130,14 @@ class Drivetrain:
         return self.traction is not None or self.encoder.on
 
 
+def _from_section(cls: type[T], section: Mapping[str, Any]) -> T:
+    """``cls`` from a configuration section: each field the section sets (not null) as the
+    field's type (int or float), the others at the dataclass's own defaults."""
+    values = {f.name: int(v) if str(f.type).startswith("int") else float(v)
+              for f in fields(cls) if (v := section.get(f.name)) is not None}
+    return cls(**values)
+
+
 def from_config(cfg: Mapping[str, Any]) -> Drivetrain:
     """The drivetrain of ``plant.*`` (sections absent or null: off)."""
     plant = cfg["plant"]
@@ -143,29 +158,9 @@ def from_config(cfg: Mapping[str, Any]) -> Drivetrain:
         viscous=num(fr, "viscous", 0.0),
         rolling_resistance=num(plant, "rolling_resistance", 0.0),
     )
-    motor = None
-    if mo.get("torque_constant") is not None:
-        motor = Motor(
-            torque_constant=float(mo["torque_constant"]),
-            current_limit=num(mo, "current_limit", math.inf),
-            bus_voltage=None if mo.get("bus_voltage") is None else float(mo["bus_voltage"]),
-            phase_resistance=num(mo, "phase_resistance", 0.1),
-            current_time_constant=num(mo, "current_time_constant", 0.0),
-        )
-    traction = None
-    if tr.get("mu") is not None:
-        traction = Traction(
-            mu=float(tr["mu"]),
-            load_share=num(tr, "load_share", 1.0),
-            wheel_inertia=num(tr, "wheel_inertia", 0.02),
-        )
-    cpr = en.get("cpr")
-    encoder = EncoderSpec(
-        cpr=None if cpr is None else int(cpr),
-        bandwidth=num(en, "bandwidth", 1000.0),
-        speed_noise=num(en, "speed_noise", 0.0),
-        seed=int(en.get("seed") or 0),
-    )
+    motor = _from_section(Motor, mo) if mo.get("torque_constant") is not None else None
+    traction = _from_section(Traction, tr) if tr.get("mu") is not None else None
+    encoder = _from_section(EncoderSpec, en)
     wheels = cfg.get("wheels", {})
     gear = tuple(float(wheels.get(s, {}).get("gear_ratio", 1.0)) for s in SIDES)
     return Drivetrain(friction, motor, traction, encoder, (gear[0], gear[1]))

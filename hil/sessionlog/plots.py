@@ -94,31 +94,25 @@ def plot_session(session: Session, truth: Session | None, target: str) -> list[s
     save(fig, "path")
 
     phi_r, v_r, w_r = _reference_body(ref) if ref["t"].size else (None, None, None)
-    fig, ax = plt.subplots(3, 1, figsize=(9, 9), sharex=True, constrained_layout=True)
-    for a, key, label, plan in ((ax[0], "x", "x [m]", ref.get("x")),
-                                (ax[1], "y", "y [m]", ref.get("y")),
-                                (ax[2], "phi", "phi [rad]", phi_r)):
-        if plan is not None and ref["t"].size:
-            a.plot(ref["t"], plan, "k--", label="plan")
-        if st["t"].size:
-            a.plot(st["t"], st[key], "C0", label="estimate")
-        if tr is not None and tt is not None and tr["t"].size:
-            a.plot(tt, tr[key], "C3", lw=0.8, label="truth")
-        a.set_ylabel(label)
-        mark(a)
-    save(fig, "states")
 
-    fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
-    for a, key, label, plan in ((ax[0], "v", "v [m/s]", v_r), (ax[1], "w", "w [rad/s]", w_r)):
-        if plan is not None:
-            a.plot(ref["t"], plan, "k--", label="plan")
-        if st["t"].size:
-            a.plot(st["t"], st[key], "C0", label="estimate")
-        if tr is not None and tt is not None and tr["t"].size:
-            a.plot(tt, tr[key], "C3", lw=0.8, label="truth")
-        a.set_ylabel(label)
-        mark(a)
-    save(fig, "velocities")
+    def against_plan(name: str, height: float, rows: list[tuple[str, str, Any]]) -> None:
+        """A panel per (key, label, planned values): the plan, the estimate and the truth."""
+        fig, ax = plt.subplots(len(rows), 1, figsize=(9, height), sharex=True,
+                               constrained_layout=True)
+        for a, (key, label, plan) in zip(ax, rows):
+            if plan is not None and ref["t"].size:
+                a.plot(ref["t"], plan, "k--", label="plan")
+            if st["t"].size:
+                a.plot(st["t"], st[key], "C0", label="estimate")
+            if tr is not None and tt is not None and tr["t"].size:
+                a.plot(tt, tr[key], "C3", lw=0.8, label="truth")
+            a.set_ylabel(label)
+            mark(a)
+        save(fig, name)
+
+    against_plan("states", 9, [("x", "x [m]", ref.get("x")), ("y", "y [m]", ref.get("y")),
+                               ("phi", "phi [rad]", phi_r)])
+    against_plan("velocities", 6, [("v", "v [m/s]", v_r), ("w", "w [rad/s]", w_r)])
 
     if tr is not None and tt is not None and tr["t"].size and st["t"].size:
         # Odometry error: the estimate minus the truth at the estimate's times.
