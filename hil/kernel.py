@@ -243,6 +243,19 @@ if numba is not None:
                 cmd[2, i] = v_cmd
 
     @_jit
+    def _slopes(m, d, r, b, axle, tr, tl, v, w, phi, f, kv, kw, kp):  # type: ignore[no-untyped-def]
+        # An RK4 stage of the dynamic model: (x', y', phi', v', w') at (v, w, phi) + f k.
+        v_f, w_f, phi_f = v + f * kv, w + f * kw, phi + f * kp
+        s, c = _sincos(phi_f)
+        dv, dw = _accel(m, d, r, b, axle, v_f, w_f, tr, tl)
+        return v_f * c, v_f * s, w_f, dv, dw
+
+    @_jit
+    def _rk4(q, sx, k1, k2, k3, k4):  # type: ignore[no-untyped-def]
+        # RK4's weighted step of one state variable (sx = step / 6).
+        return q + sx * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+    @_jit
     def _plant_dynamic(pp, der, st, cmd, step, rk4):  # type: ignore[no-untyped-def]
         """One substep of the truth's dynamics from the heading whose cos, sin are in cmd."""
         for i in range(st.shape[1]):
@@ -257,24 +270,18 @@ if numba is not None:
                 g = 0.5 * step
                 k1x, k1y, k1p = v * cp, v * sp, w
                 k1v, k1w = _accel(m, d, r, b, axle, v, w, a, bb)
-                v2, w2, f2 = v + g * k1v, w + g * k1w, phi + g * k1p
-                s2, c2 = _sincos(f2)
-                k2x, k2y, k2p = v2 * c2, v2 * s2, w2
-                k2v, k2w = _accel(m, d, r, b, axle, v2, w2, a, bb)
-                v3, w3, f3 = v + g * k2v, w + g * k2w, phi + g * k2p
-                s3, c3 = _sincos(f3)
-                k3x, k3y, k3p = v3 * c3, v3 * s3, w3
-                k3v, k3w = _accel(m, d, r, b, axle, v3, w3, a, bb)
-                v4, w4, f4 = v + step * k3v, w + step * k3w, phi + step * k3p
-                s4, c4 = _sincos(f4)
-                k4x, k4y, k4p = v4 * c4, v4 * s4, w4
-                k4v, k4w = _accel(m, d, r, b, axle, v4, w4, a, bb)
+                k2x, k2y, k2p, k2v, k2w = _slopes(m, d, r, b, axle, a, bb, v, w, phi,
+                                                  g, k1v, k1w, k1p)
+                k3x, k3y, k3p, k3v, k3w = _slopes(m, d, r, b, axle, a, bb, v, w, phi,
+                                                  g, k2v, k2w, k2p)
+                k4x, k4y, k4p, k4v, k4w = _slopes(m, d, r, b, axle, a, bb, v, w, phi,
+                                                  step, k3v, k3w, k3p)
                 sx = step / 6.0
-                x = x + sx * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-                y = y + sx * (k1y + 2.0 * k2y + 2.0 * k3y + k4y)
-                phi = phi + sx * (k1p + 2.0 * k2p + 2.0 * k3p + k4p)
-                v = v + sx * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-                w = w + sx * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+                x = _rk4(x, sx, k1x, k2x, k3x, k4x)
+                y = _rk4(y, sx, k1y, k2y, k3y, k4y)
+                phi = _rk4(phi, sx, k1p, k2p, k3p, k4p)
+                v = _rk4(v, sx, k1v, k2v, k3v, k4v)
+                w = _rk4(w, sx, k1w, k2w, k3w, k4w)
             st[0, i], st[1, i], st[2, i], st[3, i], st[4, i] = x, y, phi, v, w
 
     @_jit

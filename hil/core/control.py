@@ -67,18 +67,19 @@ class Limits:
     wheel_speed: Real  # |omega| per wheel [rad/s]
 
 
-def dynamic_law(
-    xp: Ops,
-    p: RobotParams,
-    k: Gains,
-    lim: Limits,
-    v_min: Real,
-    dt: float,
-    state: tuple[Real, Real, Real, Real, Real],
-    eta: Real,
-    ref: tuple[Real, Real, Real, Real, Real, Real, Real, Real],
-    friction: FrictionFeedForward | None = None,
-) -> tuple[Real, Real, Real]:
+Reference = tuple[Real, Real, Real, Real, Real, Real, Real, Real]
+"""F_d at t: x and its first three derivatives, then those of y."""
+
+
+def within(xp: Ops, a: Real, b: Real, limit: Real) -> tuple[Real, Real]:
+    """A pair of wheel commands within +-limit, a non-finite one as zero."""
+    return (xp.clip(xp.finite_or(a, 0.0), -limit, limit),
+            xp.clip(xp.finite_or(b, 0.0), -limit, limit))
+
+
+def dynamic_law(xp: Ops, p: RobotParams, k: Gains, lim: Limits, v_min: Real, dt: float,
+                state: State, eta: Real, ref: Reference,
+                friction: FrictionFeedForward | None = None) -> tuple[Real, Real, Real]:
     """One step of the dynamic controller: (tau_right, tau_left, eta at the next step)."""
     x, y, phi, v, w = state
     xd, xd1, xd2, xd3, yd, yd1, yd2, yd3 = ref
@@ -96,24 +97,14 @@ def dynamic_law(
     if friction is not None:
         tr, tl = friction.torques(xp, p, v, w, tr, tl)
     # Never let a non-finite value out, and keep the integrator where the motors can follow.
-    tr = xp.clip(xp.finite_or(tr, 0.0), -lim.wheel_torque, lim.wheel_torque)
-    tl = xp.clip(xp.finite_or(tl, 0.0), -lim.wheel_torque, lim.wheel_torque)
+    tr, tl = within(xp, tr, tl, lim.wheel_torque)
     a_max = 2.0 * lim.wheel_torque / (p.mass * p.wheel_radius)
     eta_next = xp.clip(xp.finite_or(eta + dt * eta_hat, 0.0), -a_max, a_max)
     return tr, tl, eta_next
 
 
-def kinematic_law(
-    xp: Ops,
-    p: RobotParams,
-    k: Gains,
-    lim: Limits,
-    v_min: Real,
-    dt: float,
-    state: tuple[Real, Real, Real, Real, Real],
-    v_cmd: Real,
-    ref: tuple[Real, Real, Real, Real, Real, Real, Real, Real],
-) -> tuple[Real, Real, Real]:
+def kinematic_law(xp: Ops, p: RobotParams, k: Gains, lim: Limits, v_min: Real, dt: float,
+                  state: State, v_cmd: Real, ref: Reference) -> tuple[Real, Real, Real]:
     """One step of the kinematic controller: (omega_right, omega_left, v_cmd at the next step)."""
     x, y, phi = state[0], state[1], state[2]
     xd, xd1, xd2, _, yd, yd1, yd2, _ = ref
@@ -123,9 +114,7 @@ def kinematic_law(
     xi_y = yd2 + k.k1 * (yd1 - y1) + k.k0 * (yd - y)
     sign = xp.where(xd1 * c + yd1 * s < 0.0, -1.0, 1.0)
     eta, w = solve_heading_frame(xp, c, s, v_cmd, xi_x, xi_y, v_min, sign)
-    wr, wl = wheel_speeds(p, v_cmd, w)
-    wr = xp.clip(xp.finite_or(wr, 0.0), -lim.wheel_speed, lim.wheel_speed)
-    wl = xp.clip(xp.finite_or(wl, 0.0), -lim.wheel_speed, lim.wheel_speed)
+    wr, wl = within(xp, *wheel_speeds(p, v_cmd, w), lim.wheel_speed)
     v_max = lim.wheel_speed * p.wheel_radius
     v_next = xp.clip(xp.finite_or(v_cmd + dt * eta, 0.0), -v_max, v_max)
     return wr, wl, v_next
@@ -137,8 +126,8 @@ def low_speed_law(
     lim: Limits,
     model: str,
     c: Real,
-    state: tuple[Real, Real, Real, Real, Real],
-    ref: tuple[Real, Real, Real, Real, Real, Real, Real, Real],
+    state: State,
+    ref: Reference,
     heading: tuple[float, float, float] | None = None,
     friction: FrictionFeedForward | None = None,
 ) -> tuple[Real, Real, Real]:
@@ -172,17 +161,14 @@ def low_speed_law(
         tr, tl = torques_for(p, v, w, dv, dw)
         if friction is not None:
             tr, tl = friction.torques(xp, p, v, w, tr, tl)
-        tr = xp.clip(xp.finite_or(tr, 0.0), -lim.wheel_torque, lim.wheel_torque)
-        tl = xp.clip(xp.finite_or(tl, 0.0), -lim.wheel_torque, lim.wheel_torque)
+        tr, tl = within(xp, tr, tl, lim.wheel_torque)
         return tr, tl, dv
     v_max = lim.wheel_speed * p.wheel_radius
     v_cmd = xp.clip(xp.finite_or(v_d + c * e_along, 0.0), -v_max, v_max)
     w_cmd = 0.0 * v_cmd
     if heading is not None:
         w_cmd = xp.finite_or(heading[1] + c * (heading[0] - phi), 0.0) + w_cmd
-    wr, wl = wheel_speeds(p, v_cmd, w_cmd)
-    wr = xp.clip(xp.finite_or(wr, 0.0), -lim.wheel_speed, lim.wheel_speed)
-    wl = xp.clip(xp.finite_or(wl, 0.0), -lim.wheel_speed, lim.wheel_speed)
+    wr, wl = within(xp, *wheel_speeds(p, v_cmd, w_cmd), lim.wheel_speed)
     return wr, wl, v_cmd
 
 

@@ -35,17 +35,8 @@ def jerk_drift(c: Real, s: Real, v: Real, w: Real, eta: Real) -> tuple[Real, Rea
     return -2.0 * eta * w * s - v * w * w * c, 2.0 * eta * w * c - v * w * w * s
 
 
-def state_to_flat(
-    x: Real,
-    y: Real,
-    phi: Real,
-    v: Real,
-    w: Real,
-    eta: Real,
-    eta_hat: Real = 0.0,
-    gamma2: Real = 0.0,
-    xp: Ops = SCALAR,
-) -> FlatState:
+def state_to_flat(x: Real, y: Real, phi: Real, v: Real, w: Real, eta: Real,
+                  eta_hat: Real = 0.0, gamma2: Real = 0.0, xp: Ops = SCALAR) -> FlatState:
     """(x, y, phi, v, w, eta = v', eta' , w') -> F, F', F'', F'''."""
     c, s = xp.cos(phi), xp.sin(phi)
     dx3, dy3 = jerk_drift(c, s, v, w, eta)

@@ -365,22 +365,11 @@ def _fit(win: Windows, r: float, b: float) -> tuple[float, Any, Any, Any, Any]:
     return cost, theta, weights, resid, measured
 
 
-def identify(
-    t: FloatArray,
-    tau_r: FloatArray,
-    tau_l: FloatArray,
-    w_r: FloatArray,
-    w_l: FloatArray,
-    x: FloatArray,
-    y: FloatArray,
-    phi: FloatArray,
-    wheel_radius: float,
-    half_track: float,
-    *,
-    window: int = 20,
-    min_wheel_speed: float = 0.2,
-    limited: NDArray[np.bool_] | None = None,
-) -> Identified:
+def identify(t: FloatArray, tau_r: FloatArray, tau_l: FloatArray, w_r: FloatArray,
+             w_l: FloatArray, x: FloatArray, y: FloatArray, phi: FloatArray,
+             wheel_radius: float, half_track: float, *, window: int = 20,
+             min_wheel_speed: float = 0.2,
+             limited: NDArray[np.bool_] | None = None) -> Identified:
     """Estimates from per-cycle wheel torque commands [N m], wheel speeds [rad/s] and the
     odometry's pose (x, y [m], phi [rad]), all from the wheels' feedback.
 

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 BLOCK = 4096
 
 _FORM = re.compile(r"^\s*([a-z]+)\s*\(\s*([^,()]+?)\s*,\s*([^,()]+?)\s*\)\s*$")
+# The distributions, named as numpy's Generator methods that draw them, with their forms.
 KINDS = {
     "normal": "normal(MEAN,SD)",
     "uniform": "uniform(LO,HI)",
@@ -26,6 +27,8 @@ KINDS = {
 
 @dataclass(frozen=True)
 class Dist:
+    """One of :data:`KINDS` with its two parameters, in the order of its form."""
+
     kind: str
     a: float
     b: float
@@ -34,11 +37,8 @@ class Dist:
         return f"{self.kind}({self.a:g},{self.b:g})"
 
     def draw(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
-        if self.kind == "normal":
-            return rng.normal(self.a, self.b, n)
-        if self.kind == "uniform":
-            return rng.uniform(self.a, self.b, n)
-        return rng.lognormal(self.a, self.b, n)
+        values: NDArray[np.float64] = getattr(rng, self.kind)(self.a, self.b, n)
+        return values
 
 
 def parse_dist(text: str) -> Dist:
