@@ -15,7 +15,9 @@ from .. import config
 from ..core.params import control_period
 
 
-def add_config_arguments(p: argparse.ArgumentParser) -> None:
+def add_config_arguments(p: argparse.ArgumentParser, *, path: bool = True) -> None:
+    """The case, the robot file and its overrides, the model, ``--json``; with ``path``,
+    ``--path FILE.csv`` too (every command that runs a plan)."""
     p.add_argument(
         "--case",
         help="case by name (case1, case2, rest, route) or YAML file (default: case2; with "
@@ -28,6 +30,11 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
         help="controller model (same as --set control.model=...)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    if path:
+        p.add_argument("--path", metavar="FILE.csv",
+                       help="drive a path planner's output instead of the case's plan: columns "
+                            "x, y and optionally t, smoothed and timed within the limits as a "
+                            "route")
 
 
 def add_robot_arguments(p: argparse.ArgumentParser, example: str) -> None:
@@ -37,15 +44,6 @@ def add_robot_arguments(p: argparse.ArgumentParser, example: str) -> None:
     )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help=f"override a configuration value, e.g. --set {example} (repeatable)")
-
-
-def add_path_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--path",
-        metavar="FILE.csv",
-        help="drive a path planner's output instead of the case's plan: columns x, y and "
-        "optionally t, smoothed and timed within the limits as a route",
-    )
 
 
 # Goals and no case: the route the drive stands on at the origin until the first goal.

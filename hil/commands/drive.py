@@ -29,7 +29,6 @@ from ..rt.signals import Signals, stop_on_signals
 from ..sessionlog.records import fanout
 from .common import (
     add_config_arguments,
-    add_path_argument,
     chosen_parameters,
     emit_json,
     feedback_latency_text,
@@ -52,7 +51,6 @@ EXIT_INTERRUPTED = 130
 def add_session_arguments(p: argparse.ArgumentParser) -> None:
     """What drive and demo share: configuration, bus, plan checks, real-time measures."""
     add_config_arguments(p)
-    add_path_argument(p)
     add_goal_arguments(p)
     p.add_argument("--bus", help=BUS_HELP)
     p.add_argument(

@@ -17,13 +17,12 @@ from ..live.cli import add_live_arguments, live_session
 from ..live.server import PLANT_TOPICS
 from ..rt.signals import stop_on_signals
 from ..sessionlog.records import fanout
-from .common import add_config_arguments, add_path_argument, emit_json, info, load_config
+from .common import add_config_arguments, emit_json, info, load_config
 from .logs import add_log_argument, check_logs, open_log, results
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
-    add_path_argument(p)
     p.add_argument("--bus", help=BUS_HELP)
     p.add_argument(
         "--duration",

@@ -15,7 +15,6 @@ from ..outputs import add_overwrite_argument, check_outputs, replacing
 from ..simulate import simulate
 from .common import (
     add_config_arguments,
-    add_path_argument,
     chosen_parameters,
     emit_json,
     info,
@@ -26,7 +25,6 @@ from .common import (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
-    add_path_argument(p)
     p.add_argument("--plot", metavar="FILE.png", help="draw the run against its plan")
     p.add_argument(
         "--log",

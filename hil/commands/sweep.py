@@ -36,6 +36,14 @@ STUDIES: dict[str, dict[str, Any]] = {
     "mass-inertia": {"vary": "robot.mass,robot.inertia", "scale": "0.2:2.0:19"},
     "cm-offset": {"vary": "robot.cm_offset", "values": "-0.05:0.15:21"},
 }
+# How --vary's keys vary: (option, metavar, help).
+VARIANTS = (
+    ("--scale", "FROM:TO:N", "multiply the keys' configured values by N factors from FROM to "
+                             "TO (a negative FROM: --scale=-1:1:3)"),
+    ("--values", "FROM:TO:N", "set the keys to N values from FROM to TO"),
+    ("--list", "V1,V2,...", "set the keys to each of these values (numbers or words, e.g. "
+                            "euler,rk4)"),
+)
 DEFAULT_SAMPLES = 1000
 MAX_TIME = 600.0  # [s] a sweep estimated to take longer is refused unless --max-time allows it
 MEMORY_BOUND = 1 << 30  # [bytes] what a sweep may hold
@@ -45,7 +53,7 @@ SERIES = 2000  # rows kept for the table and the plot of a long sweep (evenly sp
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_config_arguments(p)
+    add_config_arguments(p, path=False)
     p.add_argument(
         "--study",
         choices=sorted(STUDIES),
@@ -57,21 +65,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="KEY[,KEY...]",
         help="configuration keys to vary together, e.g. robot.mass,robot.inertia",
     )
-    how = p.add_mutually_exclusive_group()
-    how.add_argument(
-        "--scale",
-        metavar="FROM:TO:N",
-        help="multiply the keys' configured values by N factors from FROM to TO "
-        "(a negative FROM: --scale=-1:1:3)",
-    )
-    how.add_argument(
-        "--values", metavar="FROM:TO:N", help="set the keys to N values from FROM to TO"
-    )
-    how.add_argument(
-        "--list",
-        metavar="V1,V2,...",
-        help="set the keys to each of these values (numbers or words, e.g. euler,rk4)",
-    )
+    how = p.add_mutually_exclusive_group()  # the values --vary's keys take
+    for option, metavar, text in VARIANTS:
+        how.add_argument(option, metavar=metavar, help=text)
     p.add_argument(
         "--sample",
         action="append",
