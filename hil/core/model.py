@@ -81,16 +81,8 @@ def _derivative(
 State = tuple[Real, Real, Real, Real, Real]
 
 
-def step_dynamic(
-    p: RobotParams,
-    state: State,
-    tr: Real,
-    tl: Real,
-    dt: float,
-    integrator: str = "euler",
-    substeps: int = 1,
-    xp: Ops = SCALAR,
-) -> State:
+def step_dynamic(p: RobotParams, state: State, tr: Real, tl: Real, dt: float,
+                 integrator: str = "euler", substeps: int = 1, xp: Ops = SCALAR) -> State:
     """Advance the dynamic model by dt with the torques held (zero-order hold).
 
     ``euler`` with one substep is the paper's ode1 at the control period; ``rk4`` and/or
@@ -127,17 +119,11 @@ def step_dynamic(
     return x, y, phi, v, w
 
 
-def step_kinematic(
-    p: RobotParams,
-    state: State,
-    w_right: Real,
-    w_left: Real,
-    dt: float,
-    integrator: str = "euler",
-    substeps: int = 1,
-    xp: Ops = SCALAR,
-) -> State:
-    """Advance the unicycle by dt with wheel speeds held; v and w follow the wheels at once."""
+def step_kinematic(p: RobotParams, state: State, w_right: Real, w_left: Real, dt: float,
+                   integrator: str = "euler", substeps: int = 1, xp: Ops = SCALAR) -> State:
+    """Advance the unicycle by dt with wheel speeds held; v and w follow the wheels at once
+    (the same arguments as :func:`step_dynamic`: :meth:`hil.core.setup.Setup.plant_step`
+    takes either)."""
     v, w = body_speeds(p, w_right, w_left)
     step = dt / substeps
     x, y, phi = state[0], state[1], state[2]

@@ -30,14 +30,13 @@ class Dist:
     """One of :data:`KINDS` with its two parameters, in the order of its form."""
 
     kind: str
-    a: float
-    b: float
+    params: tuple[float, float]
 
     def __str__(self) -> str:
-        return f"{self.kind}({self.a:g},{self.b:g})"
+        return f"{self.kind}({self.params[0]:g},{self.params[1]:g})"
 
     def draw(self, rng: np.random.Generator, n: int) -> NDArray[np.float64]:
-        values: NDArray[np.float64] = getattr(rng, self.kind)(self.a, self.b, n)
+        values: NDArray[np.float64] = getattr(rng, self.kind)(*self.params, n)
         return values
 
 
@@ -58,7 +57,7 @@ def parse_dist(text: str) -> Dist:
         raise ValueError(f"{text}: uniform(LO,HI) needs HI > LO")
     if kind in ("normal", "lognormal") and b < 0:
         raise ValueError(f"{text}: the standard deviation must be >= 0")
-    return Dist(kind, a, b)
+    return Dist(kind, (a, b))
 
 
 def draws(dists: tuple[Dist, ...], seed: int, start: int, stop: int) -> NDArray[np.float64]:
