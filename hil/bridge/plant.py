@@ -65,7 +65,7 @@ class Plant:
     # The truth when the last armed driver went idle: where the bridge let go of the robot
     # (which, disarmed and without friction, may roll on until the plant stops).
     released: tuple[float, tuple[float, ...]] | None = None
-    _t: float | None = None  # physics clock, on the caller's time base
+    _physics_time: float | None = None  # on the caller's time base
     _held_speeds: tuple[float, float] = (0.0, 0.0)
 
     @classmethod
@@ -99,7 +99,7 @@ class Plant:
     def clock(self) -> float | None:
         """Where the physics is, on the caller's time base (None before the first advance):
         the time of :attr:`truth`'s state."""
-        return self._t
+        return self._physics_time
 
     def handle(self, msg: can.Message, now: float) -> list[can.Message]:
         self.frames_in += 1
@@ -112,21 +112,21 @@ class Plant:
     def advance(self, now: float) -> list[can.Message]:
         """Integrate the physics up to ``now`` in steps of :attr:`physics_step`, running the
         drivers' timers after each step."""
-        if self._t is None:
-            self._t = now
-        lag = now - self._t
+        if self._physics_time is None:
+            self._physics_time = now
+        lag = now - self._physics_time
         if lag > self.max_catch_up:
             # A stall (suspended process, overloaded machine): do not integrate a burst.
             self.dropped_s += lag - self.max_catch_up
-            self._t = now - self.max_catch_up
+            self._physics_time = now - self.max_catch_up
         step = self.physics_step
         out: list[can.Message] = []
-        while self._t + step <= now:
+        while self._physics_time + step <= now:
             self._step()
-            self._t += step
+            self._physics_time += step
             # The drivers' timers run on the physics grid, every step: cyclic messages then
             # keep their rate exactly instead of losing the wake-up latency every period.
-            t = self._t
+            t = self._physics_time
             for emulated in self.wheels:
                 out.extend(emulated.device.tick(t))
                 self._watch(emulated, t)
