@@ -141,8 +141,8 @@ def driver_limited(
     margin: float = 0.1,
 ) -> NDArray[np.bool_]:
     """Cycles whose commanded torque [N m] a driver may have cut, at wheel speed ``w`` [rad/s]:
-    in torque mode an ODrive-class driver will not push a wheel past its velocity limit, so it
-    holds the torque within (speed_limit - |w|) velocity_gain in the direction of motion, and
+    in torque mode a driver may not push a wheel past its velocity limit, so it holds the torque
+    within (speed_limit - |w|) velocity_gain in the direction of motion, and
     within ``torque_limit`` always. ``margin`` widens both bands by that share, for the lag and
     noise of the speed estimate the driver limits with."""
     tau, w = np.asarray(tau, dtype=np.float64), np.asarray(w, dtype=np.float64)
