@@ -235,11 +235,12 @@ class Cia402Device(DeviceBase):
 
     def _apply_overrides(self) -> None:
         """The constructor's settings, where the EDS has an object for them."""
-        v = self.values
-        v[(OD_RATED_TORQUE, 0)] = round(self.scaling.rated_torque_mnm)
-        v[(OD_SUPPORTED_MODES, 0)] = self._support_bits
+        values = self.values
+        values[(OD_RATED_TORQUE, 0)] = round(self.scaling.rated_torque_mnm)
+        values[(OD_SUPPORTED_MODES, 0)] = self._support_bits
         if math.isfinite(self.torque_limit_nm):
-            v[(OD_MAX_TORQUE, 0)] = saturate("H", self.scaling.permille(self.torque_limit_nm))
+            values[(OD_MAX_TORQUE, 0)] = saturate("H",
+                                                  self.scaling.permille(self.torque_limit_nm))
 
     def _reset_communication(self) -> None:
         for key, obj in self.objects.items():

@@ -40,8 +40,7 @@ from .profile import (
     CW_ENABLE_OPERATION,
     CW_FAULT_RESET,
     CW_QUICK_STOP,
-    CW_SHUTDOWN,
-    CW_SWITCH_ON,
+    ENABLE_PATH,
     FAULT,
     FAULT_REACTION_ACTIVE,
     MODE_CST,
@@ -54,11 +53,8 @@ from .profile import (
     OD_MODES_DISPLAY,
     OD_RATED_TORQUE,
     OPERATION_ENABLED,
-    READY_TO_SWITCH_ON,
     RPDO1_TORQUE,
     RPDO1_VELOCITY,
-    SWITCH_ON_DISABLED,
-    SWITCHED_ON,
     TPDO1_STATUS_POSITION,
     TPDO2_VELOCITY_TORQUE,
     Cia402Scaling,
@@ -578,23 +574,18 @@ class Cia402Host(HostBase):
                 cw = CW_DISABLE_VOLTAGE if self._cw & CW_FAULT_RESET else CW_FAULT_RESET
             else:
                 cw = self._cw
-        elif state == SWITCH_ON_DISABLED:
-            cw = CW_SHUTDOWN
-        elif state == READY_TO_SWITCH_ON:
-            cw = CW_SWITCH_ON
-        elif state == SWITCHED_ON:
-            cw = CW_ENABLE_OPERATION
-        else:  # quick stop active, fault reaction, not ready: back to switch on disabled
-            cw = CW_DISABLE_VOLTAGE
+        else:  # a step on; quick stop active, fault reaction, not ready: disable voltage first
+            cw = ENABLE_PATH.get(state, CW_DISABLE_VOLTAGE)
         if cw != self._cw or self._cw_since is None:
             self._cw = cw
             self._cw_since = now
         return [self._rpdo(cw, 0)]
 
     def _enable_failure(self) -> str:
-        t = f"{self.enable_timeout:g} s"
+        within = f"{self.enable_timeout:g} s"
         if self.statusword is None:
-            return (f"no statusword TPDO1 (id 0x{self._id_tpdo1:03X}) within {t} of NMT start: "
+            return (f"no statusword TPDO1 (id 0x{self._id_tpdo1:03X}) within {within} of NMT "
+                    f"start: "
                     f"is SYNC (id 0x080) being sent every cycle?")
         state = self.feedback.state
         why = ""
@@ -604,8 +595,8 @@ class Cia402Host(HostBase):
         elif self.error_code:
             why = f": error code 0x{self.error_code:04X} {emcy_text(self.error_code)}"
         if state == FAULT:
-            return f"stays in FAULT, fault reset refused for {t}{why}"
-        return (f"did not reach OPERATION ENABLED within {t}: stuck in {state} "
+            return f"stays in FAULT, fault reset refused for {within}{why}"
+        return (f"did not reach OPERATION ENABLED within {within}: stuck in {state} "
                 f"(statusword 0x{self.statusword:04X}){why}")
 
     def _check_heartbeat(self, now: float) -> None:
