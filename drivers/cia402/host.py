@@ -47,7 +47,6 @@ from .profile import (
     MODE_CSV,
     OD_CONTROLWORD,
     OD_ERROR_CODE,
-    OD_INTERPOLATION_PERIOD,
     OD_MAX_TORQUE,
     OD_MODES,
     OD_MODES_DISPLAY,
@@ -59,6 +58,7 @@ from .profile import (
     TPDO2_VELOCITY_TORQUE,
     Cia402Scaling,
     interpolation_period,
+    interpolation_period_writes,
     object_name,
     statusword_state,
 )
@@ -430,9 +430,7 @@ class Cia402Host(HostBase):
             comm, _mapping = pdo_parameters("TPDO", number)
             cob = pdo_cob_id("TPDO", number, self.node_id)
             steps.append(_write(comm, 1, "I", PDO_INVALID | cob, optional=True))
-        value, index = interpolation_period(self.control_period)
-        steps.append(_write(OD_INTERPOLATION_PERIOD, 1, "B", value))
-        steps.append(_write(OD_INTERPOLATION_PERIOD, 2, "b", index))
+        steps += [_Step("sdo", write) for write in interpolation_period_writes(self.control_period)]
         steps.append(_write(OD_CYCLE_PERIOD, 0, "I", round(self.control_period * 1e6),
                             optional=True))
         steps.append(_write(OD_HEARTBEAT_TIME, 0, "H", self.heartbeat_ms,

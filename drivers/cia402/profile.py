@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from .. import tables
 from ..canopen.objects import COMMUNICATION_OBJECT_NAMES, object_label, pdo_parameter
 from ..canopen.pdo import PdoLayout
+from ..canopen.sdo_client import SdoTransfer
 
 # Controlword 0x6040 commands (bits 0-3 and 7).
 CW_DISABLE_VOLTAGE = 0x0000
@@ -160,6 +161,14 @@ def interpolation_period(seconds: float) -> tuple[int, int]:
     raise ValueError(f"{seconds} s is not expressible as 0x60C2 (1..255 x 10^-6..10^0 s)")
 
 
+def interpolation_period_writes(seconds: float) -> tuple[SdoTransfer, SdoTransfer]:
+    """The SDO writes that set 0x60C2 to a period: sub 1 the value (UNSIGNED8), sub 2 the
+    power of ten (INTEGER8)."""
+    value, index = interpolation_period(seconds)
+    return (SdoTransfer(OD_INTERPOLATION_PERIOD, 1, "B", value),
+            SdoTransfer(OD_INTERPOLATION_PERIOD, 2, "b", index))
+
+
 # The host's mappings: RPDO1 carries the command, TPDO1 and TPDO2 the feedback.
 RPDO1_TORQUE = PdoLayout(((OD_CONTROLWORD, 0, "H"), (OD_TARGET_TORQUE, 0, "h")))
 RPDO1_VELOCITY = PdoLayout(((OD_CONTROLWORD, 0, "H"), (OD_TARGET_VELOCITY, 0, "i")))
@@ -217,4 +226,5 @@ __all__ = ["CW_DISABLE_VOLTAGE", "CW_ENABLE_OPERATION", "CW_FAULT_RESET", "CW_QU
            "READY_TO_SWITCH_ON", "RPDO1_TORQUE", "RPDO1_VELOCITY", "STATUSWORD_BITS",
            "STATUSWORD_STATES", "SWITCHED_ON", "SWITCH_ON_DISABLED", "SW_REMOTE",
            "SW_VOLTAGE_ENABLED", "TPDO1_STATUS_POSITION", "TPDO2_VELOCITY_TORQUE", "Cia402Scaling",
-           "controlword_command", "interpolation_period", "object_name", "statusword_state"]
+           "controlword_command", "interpolation_period", "interpolation_period_writes",
+           "object_name", "statusword_state"]
