@@ -14,11 +14,11 @@ Layers: the communication profile is :mod:`drivers.canopen` (CiA 301: the id tab
 heartbeat, SYNC, EMCY, the SDO and PDO codecs, both SDO ends); the device profile builds on it
 here:
 
-* ``profile``: controlword values (``CW_*``) and the device control they give
-  (:data:`DEVICE_CONTROL`), statusword states (:func:`statusword_state`), modes, the 0x6000
-  objects (their names in ``profile.yaml``), :class:`Cia402Scaling` (drive units <-> motor
-  turns, turns/s, N m) and the PDO layouts the bridge maps
-  (:class:`~drivers.canopen.pdo.PdoLayout`);
+* ``profile``: controlword values (``CW_*``), the device control they give
+  (:data:`DEVICE_CONTROL`) and the way to OPERATION ENABLED (:data:`ENABLE_PATH`), statusword
+  states (:func:`statusword_state`), modes, the 0x6000 objects (their names in
+  ``profile.yaml``), :class:`Cia402Scaling` (drive units <-> motor turns, turns/s, N m) and the
+  PDO layouts the bridge maps (:class:`~drivers.canopen.pdo.PdoLayout`);
 * ``host``: :class:`Cia402Host` (a :class:`~drivers.base.DriverHost` with the optional
   bring-up methods ``poll`` / ``arming_done`` / ``arm_error``; its SDOs go through
   :class:`~drivers.canopen.sdo_client.SdoClient`);
