@@ -34,23 +34,23 @@ class Rig:
     def receive(self, frames: list[can.Message]) -> None:
         for f in frames:
             f.timestamp = self.now
-            for h in self.hosts:
-                h.handle(f)
+            for host in self.hosts:
+                host.handle(f)
 
     def run(self, seconds: float, commands: tuple[float, float] | None = None) -> None:
         end = self.now + seconds
         while self.now < end - 1e-12:
             self.now += 0.001
             if commands is not None:
-                for h, c in zip(self.hosts, commands):
-                    self.send(h.command_frames(c))
+                for host, c in zip(self.hosts, commands):
+                    self.send(host.command_frames(c))
             self.receive(self.plant.advance(self.now))
 
     def arm(self, mode: str) -> None:
-        for h in self.hosts:
-            self.send(h.arm_frames(mode))
+        for host in self.hosts:
+            self.send(host.arm_frames(mode))
         self.run(0.2, (0.0, 0.0))
-        assert all(h.is_armed() for h in self.hosts)
+        assert all(host.is_armed() for host in self.hosts)
 
 
 def test_truth_is_held_at_the_case_start_until_the_controller_acts() -> None:
@@ -100,7 +100,7 @@ def test_watchdog_trip_is_counted_and_the_robot_coasts() -> None:
     s = rig.plant.summary()
     assert s["watchdog_trips"] == 2
     assert [d["state"] for d in s["drivers"]] == ["idle", "idle"]
-    assert all("WATCHDOG_TIMER_EXPIRED" in h.feedback.errors for h in rig.hosts)
+    assert all("WATCHDOG_TIMER_EXPIRED" in host.feedback.errors for host in rig.hosts)
     assert rig.plant.truth.state[3] == pytest.approx(v, rel=1e-3)  # no torque: it rolls on
 
 

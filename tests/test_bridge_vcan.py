@@ -50,19 +50,19 @@ class Listener(BusListener):
         self.hosts = {1: OdriveHost(1, WheelMount(1)), 0: OdriveHost(0, WheelMount(-1))}
 
     def feed(self, msg: can.Message) -> None:
-        for h in self.hosts.values():
-            h.handle(msg)
+        for host in self.hosts.values():
+            host.handle(msg)
 
     def heard(self) -> bool:
-        return all(h.feedback.heartbeat_stamp is not None for h in self.hosts.values())
+        return all(host.feedback.heartbeat_stamp is not None for host in self.hosts.values())
 
     def armed(self) -> bool:
-        return all(h.is_armed() for h in self.hosts.values())
+        return all(host.is_armed() for host in self.hosts.values())
 
     def tripped(self) -> bool:
         return all(
-            h.feedback.state == "IDLE" and "WATCHDOG_TIMER_EXPIRED" in h.feedback.errors
-            for h in self.hosts.values()
+            host.feedback.state == "IDLE" and "WATCHDOG_TIMER_EXPIRED" in host.feedback.errors
+            for host in self.hosts.values()
         )
 
 

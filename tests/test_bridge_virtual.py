@@ -101,33 +101,33 @@ def test_plant_watchdog_disarms_when_the_drive_stops_sending(start_plant) -> Non
             end = time.monotonic() + seconds
             while time.monotonic() < end:
                 if feed:
-                    for h in hosts:
-                        for f in h.command_frames(0.5):
+                    for host in hosts:
+                        for f in host.command_frames(0.5):
                             bus.send(f)
                 msg = bus.recv(timeout=0.005)
                 while msg is not None:
-                    for h in hosts:
-                        h.handle(msg)
+                    for host in hosts:
+                        host.handle(msg)
                     msg = bus.recv(timeout=0.0)
 
-        for h in hosts:
-            for f in h.arm_frames("torque"):
+        for host in hosts:
+            for f in host.arm_frames("torque"):
                 bus.send(f)
         pump(0.3, feed=True)
-        assert all(h.is_armed() for h in hosts)
+        assert all(host.is_armed() for host in hosts)
         stopped = time.monotonic()
         # Silence: within the watchdog timeout (0.1 s) plus a heartbeat period (0.1 s) both
         # drivers report IDLE with the watchdog error.
         while time.monotonic() - stopped < 1.0 and any(
-            "WATCHDOG_TIMER_EXPIRED" not in h.feedback.errors for h in hosts
+            "WATCHDOG_TIMER_EXPIRED" not in host.feedback.errors for host in hosts
         ):
             pump(0.01, feed=False)
         elapsed = time.monotonic() - stopped
     finally:
         bus.shutdown()
-    for h in hosts:
-        assert h.feedback.state == "IDLE" and not h.is_armed()
-        assert "WATCHDOG_TIMER_EXPIRED" in h.feedback.errors
+    for host in hosts:
+        assert host.feedback.state == "IDLE" and not host.is_armed()
+        assert "WATCHDOG_TIMER_EXPIRED" in host.feedback.errors
     assert elapsed < 0.35
     assert plant.plant.summary()["watchdog_trips"] == 2
     assert any("watchdog expired" in e.text for e in plant.plant.events)

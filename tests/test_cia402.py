@@ -72,10 +72,10 @@ class Rig:
     them: per cycle poll() + command frames, then SYNC; the drive answers; the host drains.
     A third bus records all traffic."""
 
-    def __init__(self, h: Cia402Host, d: Cia402Device | None) -> None:
+    def __init__(self, host: Cia402Host, device: Cia402Device | None) -> None:
         channel = f"cia402-{uuid.uuid4()}"
         opts = {"interface": "virtual", "channel": channel, "preserve_timestamps": True}
-        self.host, self.device = h, d
+        self.host, self.device = host, device
         self.hbus = can.Bus(**opts)
         self.dbus = can.Bus(**opts)
         self.sniffer = can.Bus(**opts)
@@ -258,52 +258,53 @@ def test_scaling_and_argument_checks() -> None:
 
 
 def test_tpdo_feedback_hand_written() -> None:
-    h = host(5, MIRRORED_GEARED, rated_torque_mnm=500)
+    cia402 = host(5, MIRRORED_GEARED, rated_torque_mnm=500)
     # TPDO1: statusword 0x0237 (operation enabled), position 10240 increments = 2.5 turns
-    assert h.handle(frame(0x185, "3702002800 00".replace(" ", ""), stamp=1.0))
-    assert h.feedback.state == OPERATION_ENABLED
-    assert h.feedback.angle == pytest.approx(-2.5 * 2 * math.pi / 2)
-    assert h.feedback.stamp is None  # TPDO2 not seen yet: no complete feedback
+    assert cia402.handle(frame(0x185, "3702002800 00".replace(" ", ""), stamp=1.0))
+    assert cia402.feedback.state == OPERATION_ENABLED
+    assert cia402.feedback.angle == pytest.approx(-2.5 * 2 * math.pi / 2)
+    assert cia402.feedback.stamp is None  # TPDO2 not seen yet: no complete feedback
     # TPDO2: velocity -60 rpm = -1 turn/s (0xFFFFFFC4), torque 200 per-mille of 0.5 N m
-    assert h.handle(frame(0x285, "c4ffffffc800", stamp=1.001))
-    assert h.feedback.speed == pytest.approx(math.pi)  # mirrored: -(-1 turn/s) * 2 pi / 2
-    assert h.feedback.torque == pytest.approx(-0.1 * 2)
-    assert h.feedback.stamp == 1.0  # the older of the two
-    assert not h.is_armed()  # operation enabled, but not brought up by us
+    assert cia402.handle(frame(0x285, "c4ffffffc800", stamp=1.001))
+    assert cia402.feedback.speed == pytest.approx(math.pi)  # mirrored: -(-1 turn/s) * 2 pi / 2
+    assert cia402.feedback.torque == pytest.approx(-0.1 * 2)
+    assert cia402.feedback.stamp == 1.0  # the older of the two
+    assert not cia402.is_armed()  # operation enabled, but not brought up by us
 
 
 def test_position_wraps_at_int32() -> None:
-    h = host(5, increments_per_rev=1000)
-    h.handle(frame(0x185, "3702" + "fe ff ff 7f".replace(" ", "")))  # 2^31 - 2
-    h.handle(frame(0x185, "3702" + "02 00 00 80".replace(" ", "")))  # wrapped: -2^31 + 2
+    cia402 = host(5, increments_per_rev=1000)
+    cia402.handle(frame(0x185, "3702" + "fe ff ff 7f".replace(" ", "")))  # 2^31 - 2
+    cia402.handle(frame(0x185, "3702" + "02 00 00 80".replace(" ", "")))  # wrapped: -2^31 + 2
     turns = (2**31 + 2) / 1000  # four increments further, not 2^32 back
-    assert h.feedback.angle == pytest.approx(turns * 2 * math.pi)
+    assert cia402.feedback.angle == pytest.approx(turns * 2 * math.pi)
 
 
 def test_emcy_and_heartbeat_reach_fault() -> None:
-    h = host(5)
-    assert h.fault() is None
-    assert h.handle(frame(0x085, "1032050000000000"))
-    assert h.fault() == "node 5: EMCY 0x3210 DC link over-voltage (error register 0x05)"
-    assert h.feedback.errors == ["EMCY 0x3210 DC link over-voltage (error register 0x05)"]
-    assert h.handle(frame(0x085, "0000000000000000"))  # error reset
-    assert h.fault() is None and h.feedback.errors == []
-    assert h.handle(frame(0x705, "7f", stamp=2.0))
-    assert h.nmt_state == nmt.NMT_PRE_OPERATIONAL_STATE and h.feedback.heartbeat_stamp == 2.0
-    assert h.handle(frame(0x185, "1802" + "00000000"))  # statusword 0x0218: fault
-    assert h.fault() == "node 5: FAULT (statusword 0x0218); last EMCY 0x3210 DC link " \
+    cia402 = host(5)
+    assert cia402.fault() is None
+    assert cia402.handle(frame(0x085, "1032050000000000"))
+    assert cia402.fault() == "node 5: EMCY 0x3210 DC link over-voltage (error register 0x05)"
+    assert cia402.feedback.errors == ["EMCY 0x3210 DC link over-voltage (error register 0x05)"]
+    assert cia402.handle(frame(0x085, "0000000000000000"))  # error reset
+    assert cia402.fault() is None and cia402.feedback.errors == []
+    assert cia402.handle(frame(0x705, "7f", stamp=2.0))
+    assert cia402.nmt_state == nmt.NMT_PRE_OPERATIONAL_STATE
+    assert cia402.feedback.heartbeat_stamp == 2.0
+    assert cia402.handle(frame(0x185, "1802" + "00000000"))  # statusword 0x0218: fault
+    assert cia402.fault() == "node 5: FAULT (statusword 0x0218); last EMCY 0x3210 DC link " \
         "over-voltage (error register 0x05)"
 
 
 def test_rejected_frames_are_counted() -> None:
-    h = host(5)
-    assert not h.handle(frame(0x186, "3702000000 00".replace(" ", "")))  # node 6
-    assert not h.handle(frame(0x185, "3702"))  # too short
-    assert not h.handle(frame(0x185, "", rtr=True))
-    assert not h.handle(frame(0x185, "370200000000", ext=True))
-    assert not h.handle(frame(0x585, "6060600000000000"))  # no SDO request open
-    assert not h.handle(frame(0x385, "00"))  # TPDO3: not ours to read
-    assert h.rejected == {"other_node": 1, "dlc": 1, "rtr": 1, "extended_id": 1,
+    cia402 = host(5)
+    assert not cia402.handle(frame(0x186, "3702000000 00".replace(" ", "")))  # node 6
+    assert not cia402.handle(frame(0x185, "3702"))  # too short
+    assert not cia402.handle(frame(0x185, "", rtr=True))
+    assert not cia402.handle(frame(0x185, "370200000000", ext=True))
+    assert not cia402.handle(frame(0x585, "6060600000000000"))  # no SDO request open
+    assert not cia402.handle(frame(0x385, "00"))  # TPDO3: not ours to read
+    assert cia402.rejected == {"other_node": 1, "dlc": 1, "rtr": 1, "extended_id": 1,
                           "sdo_unexpected": 1, "not_feedback": 1}
 
 
@@ -720,20 +721,20 @@ _IDS = st.sampled_from([0x000, 0x080, 0x085, 0x185, 0x285, 0x385, 0x585, 0x605, 
 def test_arbitrary_frames_never_raise_nor_go_non_finite(
     frames: list[tuple[int, bytes, bool, bool]], ipr: float, rated: float, gear: float
 ) -> None:
-    h = Cia402Host(5, WheelMount(-1, gear), increments_per_rev=ipr, rated_torque_mnm=rated,
+    cia402 = Cia402Host(5, WheelMount(-1, gear), increments_per_rev=ipr, rated_torque_mnm=rated,
                    velocity_units_per_rev_s=ipr)
-    h.arm_frames("torque")
+    cia402.arm_frames("torque")
     now = 0.0
     for arb, data, rtr, err in frames:
         msg = can.Message(arbitration_id=arb, data=data, is_remote_frame=rtr,
                           is_error_frame=err, dlc=len(data))
-        h.handle(msg)
+        cia402.handle(msg)
         now += PERIOD
-        h.poll(now)
-        fb = h.feedback
+        cia402.poll(now)
+        fb = cia402.feedback
         assert all(math.isfinite(x) for x in (fb.angle, fb.speed))
         assert math.isnan(fb.torque) or math.isfinite(fb.torque)
-        assert isinstance(h.fault() or "", str)
+        assert isinstance(cia402.fault() or "", str)
 
 
 # --- configuration ---------------------------------------------------------------------------

@@ -146,7 +146,7 @@ def test_wheels_sampled_apart_are_brought_to_one_time() -> None:
     while rig.tick()[1].verdict != RUN:
         pass
     cycle = rig.cycle
-    right, left = (h.feedback for h in cycle.hosts)
+    right, left = (host.feedback for host in cycle.hosts)
     odo = cycle.odometry
     before = odo.state
     # Both wheels at 2 rad/s; the right sample 2 ms newer than the left one, the left angle

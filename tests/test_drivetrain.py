@@ -52,7 +52,7 @@ def test_coast_down_under_coulomb_viscous_and_rolling_friction() -> None:
     stopped = next(k for k, s in enumerate(states) if s[3] == 0.0)
     assert (stopped + 1) * H == pytest.approx(t_stop, abs=2 * H)
     assert states[-1][0] == pytest.approx(x_stop, rel=1e-4)
-    # Halfway, on the closed form's curve (friction is held over each step: first order in h).
+    # Halfway, on the closed form's curve (friction is held over each step: first order in H).
     k = round(0.5 * t_stop / H) - 1
     t = (k + 1) * H
     assert states[k][3] == pytest.approx((v0 + a / b) * math.exp(-b * t) - a / b, rel=5e-4)
@@ -194,8 +194,8 @@ def test_the_emulated_drivers_report_whole_counts_and_a_disarmed_robot_stops() -
     moving = rig.plant.truth.state[3]
     assert moving > 0.1
     # Coulomb alone (0.1 N m a wheel) stops it in v / (2 tc / (m r)) once the drivers let go.
-    for h in rig.hosts:
-        rig.send(h.disarm_frames())
+    for host in rig.hosts:
+        rig.send(host.disarm_frames())
     t_stop = moving / (2.0 * 0.1 / (P.mass * P.wheel_radius))
     rig.run(t_stop + 0.2)
     assert rig.plant.truth.state[3] == 0.0 and rig.plant.truth.state[4] == 0.0

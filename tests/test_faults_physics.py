@@ -30,17 +30,17 @@ def test_model_mismatch_changes_the_truth_for_its_window_only() -> None:
          "inertia_scale": 3.0, "cm_offset": 0.08},
     ])
     base = plant.truth.params
-    r, h, tau = base.wheel_radius, plant.truth.physics_step, 0.4
+    r, step, tau = base.wheel_radius, plant.truth.physics_step, 0.4
     inj.update(10.0)  # the plant clock's origin
     assert plant.truth.params is base
     # From rest with equal torques w stays 0, so m v' = 2 tau / r exactly: v(h) = 2 tau h / (r m).
-    assert speed_after_one_step(plant, tau) == pytest.approx(2 * tau * h / (r * base.mass))
+    assert speed_after_one_step(plant, tau) == pytest.approx(2 * tau * step / (r * base.mass))
     inj.update(10.6)
     p = plant.truth.params
     assert (p.mass, p.inertia, p.cm_offset) == pytest.approx(
         (2.0 * base.mass, 3.0 * base.inertia, 0.08))
     assert (p.wheel_radius, p.half_track) == (base.wheel_radius, base.half_track)
-    assert speed_after_one_step(plant, tau) == pytest.approx(2 * tau * h / (r * 2.0 * base.mass))
+    assert speed_after_one_step(plant, tau) == pytest.approx(2 * tau * step / (r * 2.0 * base.mass))
     inj.update(11.6)
     assert plant.truth.params == base
     texts = [e.text for e in plant.events]
@@ -77,7 +77,7 @@ def test_mismatch_and_torque_faults_together() -> None:
     base = plant.truth.params
     inj.update(0.0)
     inj.update(0.1)
-    h = plant.truth.physics_step
+    step = plant.truth.physics_step
     # 0.4 N m asked, 0.1 delivered, on twice the mass.
     v = speed_after_one_step(plant, 0.4)
-    assert v == pytest.approx(2 * 0.1 * h / (base.wheel_radius * 2.0 * base.mass))
+    assert v == pytest.approx(2 * 0.1 * step / (base.wheel_radius * 2.0 * base.mass))

@@ -461,13 +461,13 @@ def test_receive_filters_let_only_the_configured_nodes_through(robot: str, monke
             got.append((m.arbitration_id, m.is_extended_id))
         assert got and not any(ext for _, ext in got)
         for arb, _ in got:
-            host = next(h for h in drive.hosts if any(
+            host = next(candidate for candidate in drive.hosts if any(
                 (arb & int(f["can_mask"])) == (int(f["can_id"]) & int(f["can_mask"]))
-                for f in h.rx_filters()))
+                for f in candidate.rx_filters()))
             assert host.node_id in ids
         # Every frame the hosts decode is among those let through.
-        for h in drive.hosts:
-            for f in h.rx_filters():
+        for host in drive.hosts:
+            for f in host.rx_filters():
                 assert (int(f["can_id"]), False) in got
     finally:
         rx.shutdown()

@@ -154,8 +154,8 @@ def test_feedback_old_by_its_timestamps_counts_as_stale() -> None:
     for _ in range(8):
         t += DT
         wall[0] += DT
-        for h in hosts:
-            h.feedback.stamp = wall[0] - 0.04  # new frames, each 40 ms old
+        for host in hosts:
+            host.feedback.stamp = wall[0] - 0.04  # new frames, each 40 ms old
         verdicts.append(r.step(t))
         if verdicts[-1] == STOP:
             break

@@ -58,11 +58,11 @@ def _hosts(robot: str, mode: str) -> list[tuple[Wheel, DriverHost, HostLimits]]:
     cfg = config.load("rest", robot)
     out = []
     for w in configured_wheels(cfg):
-        h = make_host(w, cfg)
-        h.arm_frames(mode)
-        if isinstance(h, Cia402Host):
-            h._phase = "armed"  # as after its bring-up: commands go out
-        out.append((w, h, host_limits(w, cfg)))
+        host = make_host(w, cfg)
+        host.arm_frames(mode)
+        if isinstance(host, Cia402Host):
+            host._phase = "armed"  # as after its bring-up: commands go out
+        out.append((w, host, host_limits(w, cfg)))
     return out
 
 

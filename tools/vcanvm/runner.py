@@ -537,10 +537,10 @@ def cache_root() -> Path:
 
 
 def script_key() -> str:
-    h = hashlib.sha256()
+    digest = hashlib.sha256()
     for path in sorted(SCRIPT_PATH.parent.glob("*.py")):
-        h.update(path.name.encode() + b"\0" + path.read_bytes())
-    return h.hexdigest()[:16]
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:16]
 
 
 @contextlib.contextmanager
