@@ -282,8 +282,9 @@ class ControlCycle:
                 return frames, CycleRecord(ARMING)
             # The last driver armed in this cycle: its feedback is the odometry's start, and
             # the plan's first sample is this cycle's.
-            right, left = self.hosts[0].feedback, self.hosts[1].feedback
-            self.odometry.update(right.angle, left.angle, right.speed, left.speed)
+            start_right, start_left = self.hosts[0].feedback, self.hosts[1].feedback
+            self.odometry.update(start_right.angle, start_left.angle, start_right.speed,
+                                 start_left.speed)
             self.plan_started_at = now
             plan_start = True
 
@@ -306,7 +307,7 @@ class ControlCycle:
             (j, t, ref), heading = self._stop_sample(stop, now), None
         latency = math.nan
         if verdict == RUN:
-            a, b = self._held = self.controller.command(t, state, ref, heading)
+            right, left = self._held = self.controller.command(t, state, ref, heading)
             # Feedback to command: from the older of the two feedback frames it came from
             # (both new this cycle); outside [0, timeout] it is another clock's.
             latency = self.wall() - latency_from
@@ -314,25 +315,26 @@ class ControlCycle:
                 latency = math.nan
         elif verdict == HOLD:
             self.controller.command(t, state, ref, heading)  # its extension keeps plan time
-            a, b = self._held
+            right, left = self._held
         else:  # ZERO: a driver is re-arming
-            a = b = 0.0
+            right = left = 0.0
         if stop is not None:
             last = self._stop_done(stop, now, t, state)
         else:
             last = j >= len(self.rows) - 1 if self.goals is None else self._goals_done(j)
         if last and stop is not None:
-            a = b = 0.0  # at rest (or out of time): nothing more to hold against
+            right = left = 0.0  # at rest (or out of time): nothing more to hold against
         right_host, left_host = self.hosts
-        frames += right_host.command_frames(a)
-        frames += left_host.command_frames(b)
+        frames += right_host.command_frames(right)
+        frames += left_host.command_frames(left)
         for poller in self._pollers:  # heartbeat supervision (nothing once armed)
             frames += poller.poll(now)
         if self.sync:
             frames += self._sync_out  # after the commands: the drives apply them on it
         if last and stop is None:
             self.completed = True
-        return frames, CycleRecord(verdict, j, t, state, a, b, ref, plan_start, last, latency)
+        return frames, CycleRecord(verdict, j, t, state, right, left, ref, plan_start, last,
+                                   latency)
 
     def _estimate(self) -> tuple[State, float]:
         """The odometry's state at this cycle, from the feedback the reactions found new, and

@@ -61,17 +61,17 @@ class SimPlant:
             return self.body.state
         return self.odometry.state
 
-    def step(self, a: float, b: float) -> None:
-        """One control period with the commands (right, left) held."""
+    def step(self, right: float, left: float) -> None:
+        """One control period with the wheel commands held."""
         substep = self.dt / self.substeps
         body = self.body
         for _ in range(self.substeps):
             if self.model == "kinematic":
                 speeds = self.measured[2:] if self.encoders is not None else body.spin
-                tr = self.loops[0].torque(a, speeds[0], substep)
-                tl = self.loops[1].torque(b, speeds[1], substep)
+                tr = self.loops[0].torque(right, speeds[0], substep)
+                tl = self.loops[1].torque(left, speeds[1], substep)
             else:
-                tr, tl = a, b
+                tr, tl = right, left
             body.step(tr, tl, substep)
         self.measured = self._read()
 
