@@ -138,11 +138,12 @@ def _limited(logged: dict[str, Any], tau_r: Any, tau_l: Any, w_r: Any, w_l: Any)
     configuration (``plant.speed_limit``, ``plant.velocity_gain``, ``plant.torque_limit``, at
     the wheel: what the drivers run with); None when the log does not say."""
     plant = logged.get("plant") if isinstance(logged, dict) else None
+    if not isinstance(plant, dict):
+        return None
     try:
-        assert isinstance(plant, dict)
         speed, gain = float(plant["speed_limit"]), float(plant["velocity_gain"])
         torque = float(plant.get("torque_limit") or np.inf)
-    except (AssertionError, KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError):
         return None
     return driver_limited(tau_r, w_r, speed, gain, torque) | driver_limited(tau_l, w_l, speed,
                                                                             gain, torque)
