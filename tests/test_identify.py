@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import IN_PROCESS_DEMO
 
 from hil import config
 from hil.core.identify import Unobservable, driver_limited, identify
@@ -238,7 +239,8 @@ def test_demo_on_a_bus_identifies_and_restores_case_two(tmp_path: Path) -> None:
     identified from the controller's log alone; case II with the identified model tracks
     within 10 % of the exact model."""
     log = tmp_path / "run.mcap"
-    demo = hil("demo", "--case", "identify", *REAL_TRUTH, "--log", str(log), "--json")
+    demo = hil("demo", "--case", "identify", *REAL_TRUTH, *IN_PROCESS_DEMO, "--log", str(log),
+               "--json")
     assert demo.returncode == 0, demo.stderr
     _, data, fc = identified_within_truth(log)
 
